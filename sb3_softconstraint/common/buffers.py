@@ -1,0 +1,122 @@
+"""Rollout buffer that carries a per-step cost beside the reward.
+
+The cost of a demo-guided update (twice the MMD witness, DESIGN §3) is only known once the whole
+batch is in, so it is written after collection with :meth:`CostRolloutBuffer.set_costs`, and its
+returns and GAE advantages are computed the same way SB3 computes them for the reward.
+"""
+
+from collections.abc import Generator
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class CostRolloutBufferSamples(NamedTuple):
+    observations: th.Tensor
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    cost_advantages: th.Tensor
+    cost_returns: th.Tensor
+
+
+def discounted_gae(
+    signal: np.ndarray,
+    values: np.ndarray,
+    episode_starts: np.ndarray,
+    last_values: np.ndarray,
+    last_dones: np.ndarray,
+    gamma: float,
+    gae_lambda: float,
+) -> np.ndarray:
+    """GAE(lambda) advantages of a per-step ``signal`` laid out (n_steps, n_envs), as SB3 does for rewards."""
+    advantages = np.zeros_like(signal, dtype=np.float32)
+    last_gae = np.zeros(signal.shape[1], dtype=np.float32)
+    for step in reversed(range(signal.shape[0])):
+        if step == signal.shape[0] - 1:
+            next_non_terminal = 1.0 - last_dones.astype(np.float32)
+            next_values = last_values
+        else:
+            next_non_terminal = 1.0 - episode_starts[step + 1]
+            next_values = values[step + 1]
+        delta = signal[step] + gamma * next_values * next_non_terminal - values[step]
+        last_gae = delta + gamma * gae_lambda * next_non_terminal * last_gae
+        advantages[step] = last_gae
+    return advantages
+
+
+class CostRolloutBuffer(RolloutBuffer):
+    """
+    SB3's rollout buffer plus ``costs``, ``cost_values``, ``cost_returns`` and ``cost_advantages``.
+
+    :param cost_gamma: discount of the cost returns
+    :param cost_gae_lambda: GAE lambda of the cost advantages
+    (the other parameters are those of :class:`stable_baselines3.common.buffers.RolloutBuffer`)
+    """
+
+    costs: np.ndarray
+    cost_values: np.ndarray
+    cost_returns: np.ndarray
+    cost_advantages: np.ndarray
+
+    def __init__(self, *args, cost_gamma: float = 0.99, cost_gae_lambda: float = 0.95, **kwargs):
+        self.cost_gamma = cost_gamma
+        self.cost_gae_lambda = cost_gae_lambda
+        super().__init__(*args, **kwargs)
+
+    def reset(self) -> None:
+        shape = (self.buffer_size, self.n_envs)
+        self.costs = np.zeros(shape, dtype=np.float32)
+        self.cost_values = np.zeros(shape, dtype=np.float32)
+        self.cost_returns = np.zeros(shape, dtype=np.float32)
+        self.cost_advantages = np.zeros(shape, dtype=np.float32)
+        super().reset()
+
+    def flat_view(self, name: str) -> np.ndarray:
+        """An array of the full buffer as (n_steps * n_envs, ...), in time-major order, before ``get()`` flattens."""
+        assert not self.generator_ready, "flat_view() is for the (n_steps, n_envs) layout, before get()"
+        array = getattr(self, name)
+        return array.reshape(self.buffer_size * self.n_envs, *array.shape[2:])
+
+    def set_costs(self, costs: np.ndarray) -> None:
+        """Write the per-step costs, given in the time-major order of :meth:`flat_view`."""
+        self.costs = np.asarray(costs, dtype=np.float32).reshape(self.buffer_size, self.n_envs)
+
+    def compute_cost_returns(self, cost_values: np.ndarray, last_cost_values: np.ndarray, dones: np.ndarray) -> None:
+        """Monte-Carlo cost-to-go (GAE with lambda = 1), bootstrapped with ``last_cost_values`` at the rollout end."""
+        self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
+        advantages = discounted_gae(
+            self.costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, 1.0
+        )
+        self.cost_returns = advantages + self.cost_values
+
+    def compute_cost_advantages(self, cost_values: np.ndarray, last_cost_values: np.ndarray, dones: np.ndarray) -> None:
+        """GAE(cost_gae_lambda) cost advantages from (refitted) cost-critic values."""
+        self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
+        self.cost_advantages = discounted_gae(
+            self.costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, self.cost_gae_lambda
+        )
+
+    def get(self, batch_size: int | None = None) -> Generator[CostRolloutBufferSamples, None, None]:  # type: ignore[override]
+        if not self.generator_ready:
+            for name in ("cost_advantages", "cost_returns", "cost_values", "costs"):
+                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
+        yield from super().get(batch_size)  # type: ignore[misc]
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> CostRolloutBufferSamples:  # type: ignore[override]
+        data = (
+            self.observations[batch_inds],
+            self.actions[batch_inds].astype(np.float32, copy=False),
+            self.values[batch_inds].flatten(),
+            self.log_probs[batch_inds].flatten(),
+            self.advantages[batch_inds].flatten(),
+            self.returns[batch_inds].flatten(),
+            self.cost_advantages[batch_inds].flatten(),
+            self.cost_returns[batch_inds].flatten(),
+        )
+        return CostRolloutBufferSamples(*tuple(map(self.to_torch, data)))

@@ -1,0 +1,500 @@
+"""Base class of the demo-guided TRPO algorithms.
+
+Everything the paper's method and its MMD baselines share lives here: the demonstrations and
+their features, the MMD^2 of each batch against them, the per-step cost 2 f (f the witness
+function) with its own critic and GAE, the linearisation of the update (g, b and the
+Fisher products through sb3-contrib's TRPO helpers), the backtracking line search and the
+diagnostics. A subclass only says which step to take from the linearised problem
+(:meth:`DemoGuidedTRPO._choose_step`) and what to do after it.
+"""
+
+import copy
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import TRPO
+from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import kl_divergence
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from torch.nn import functional as F
+
+from sb3_softconstraint.common.buffers import CostRolloutBuffer
+from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
+
+DemoSource = Demonstrations | str | Any
+
+
+@dataclass
+class LinearisedProblem:
+    """The quantities of the linearised update at theta_k (paper eq. approx_objective).
+
+    ``v = H^-1 g`` and ``w = H^-1 b``; ``q = g.v``, ``r = g.w``, ``s = b.w``. ``evaluate()``
+    returns, at the current actor parameters, the change of the reward surrogate, the change of
+    the cost surrogate (the predicted change of MMD^2) and the mean KL to theta_k.
+    """
+
+    actor_params: list[nn.Parameter]
+    g: th.Tensor
+    b: th.Tensor
+    v: th.Tensor
+    w: th.Tensor
+    evaluate: Callable[[], tuple[float, float, float]]
+    has_reward: bool
+
+    @property
+    def q(self) -> float:
+        return float(self.g @ self.v)
+
+    @property
+    def r(self) -> float:
+        return float(self.g @ self.w)
+
+    @property
+    def s(self) -> float:
+        return float(self.b @ self.w)
+
+
+@dataclass
+class StepProposal:
+    """A step x (flat, over the actor parameters) and the rule the line search accepts a point with.
+
+    ``accept(reward_gain, cost_change, kl)`` sees the surrogate changes at a trial point.
+    ``info`` holds diagnostics logged under ``train/``.
+    """
+
+    direction: th.Tensor
+    accept: Callable[[float, float, float], bool]
+    case: str
+    info: dict[str, float] = field(default_factory=dict)
+
+
+class _RewardWatch:
+    """Wraps the rollout callback to note whether the environment paid any reward during the rollout.
+
+    It reads ``rewards`` when SB3 hands the step's locals to the callback, before SB3 adds the
+    time-limit bootstrap to them, so truncations do not count as reward.
+    """
+
+    def __init__(self, inner: BaseCallback):
+        self.inner = inner
+        self.seen_reward = False
+
+    def on_rollout_start(self) -> None:
+        self.seen_reward = False
+        self.inner.on_rollout_start()
+
+    def update_locals(self, locals_: dict[str, Any]) -> None:
+        self.seen_reward = self.seen_reward or bool(np.any(np.asarray(locals_["rewards"]) != 0))
+        self.inner.update_locals(locals_)
+
+    def on_step(self) -> bool:
+        return self.inner.on_step()
+
+    def on_rollout_end(self) -> None:
+        self.inner.on_rollout_end()
+
+
+class DemoGuidedTRPO(TRPO):
+    """
+    TRPO guided by demonstrations through the MMD between the agent's state-action pairs and the demos'.
+
+    Shared base of :class:`~sb3_softconstraint.SoftConstraintTRPO` and the MMD baselines (paper
+    Sec. 3.3 and 5.2). Parameters not listed here are sb3-contrib TRPO's.
+
+    :param demos: the demonstrations: a path to an ``.npz``, a dict of arrays, a list of trajectories,
+        ``"minari:<dataset id>"`` or a :class:`~sb3_softconstraint.Demonstrations`. Only a reference
+        (the path) is saved with the model; re-attach with ``load(path, env=env, demos=...)`` or
+        :meth:`set_demos`. May be None when the model is only loaded to predict.
+    :param bandwidth: sigma of the Gaussian kernel on the standardised features, a float or a list of
+        floats (sum of kernels). None: the median heuristic on the first update's pooled features,
+        then fixed.
+    :param mmd_estimator: ``"unbiased"`` (default) or ``"biased"`` estimator of MMD^2
+    :param mmd_max_demo_samples: at most this many demo pairs (resampled every update) enter MMD^2 and
+        the witness; None for all
+    :param mmd_max_batch_samples: at most this many batch pairs enter MMD^2 and the witness (the cost is
+        still evaluated at every pair); None for all
+    :param cost_gamma: discount factor of the cost returns
+    :param cost_gae_lambda: GAE lambda of the cost advantages
+    :param cost_critic_net_arch: hidden layers of the cost critic; None: the policy's value network layout
+    :param cost_learning_rate: Adam learning rate of the cost critic; None: ``learning_rate``
+    """
+
+    rollout_buffer: CostRolloutBuffer
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        demos: DemoSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        bandwidth: float | Sequence[float] | None = None,
+        mmd_estimator: str = "unbiased",
+        mmd_max_demo_samples: int | None = 5000,
+        mmd_max_batch_samples: int | None = None,
+        cost_gamma: float = 0.99,
+        cost_gae_lambda: float = 0.95,
+        cost_critic_net_arch: list[int] | None = None,
+        cost_learning_rate: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if mmd_estimator not in ("unbiased", "biased"):
+            raise ValueError(f"mmd_estimator must be 'unbiased' or 'biased', got {mmd_estimator!r}")
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            gae_lambda=gae_lambda,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            rollout_buffer_class=CostRolloutBuffer,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.demos = demos
+        self.demos_reference: str | None = None
+        self.bandwidth = bandwidth
+        self.mmd_estimator = mmd_estimator
+        self.mmd_max_demo_samples = mmd_max_demo_samples
+        self.mmd_max_batch_samples = mmd_max_batch_samples
+        self.cost_gamma = cost_gamma
+        self.cost_gae_lambda = cost_gae_lambda
+        self.cost_critic_net_arch = cost_critic_net_arch
+        self.cost_learning_rate = cost_learning_rate
+        # Learned state; names differ from constructor arguments so rl-zoo3's ``-i`` cannot reset them.
+        self.kernel_bandwidth_: list[float] | None = None
+        self._demo_data: Demonstrations | None = None
+        if _init_setup_model:
+            self._setup_model()
+            if demos is not None:
+                # Fail at construction, not after the first rollout, when the demos do not fit the env.
+                self._resolve_demos()
+
+    # ------------------------------------------------------------------ setup, save, load
+    def _setup_model(self) -> None:
+        self.rollout_buffer_kwargs = {"cost_gamma": self.cost_gamma, "cost_gae_lambda": self.cost_gae_lambda}
+        super()._setup_model()
+        self.cost_critic = self._make_cost_critic().to(self.device)
+        lr = self.cost_learning_rate if self.cost_learning_rate is not None else self.lr_schedule(1.0)
+        self.cost_critic_optimizer = th.optim.Adam(self.cost_critic.parameters(), lr=lr)
+        self._rollout_has_reward = True
+
+    def _make_cost_critic(self) -> nn.Module:
+        net_arch = self.cost_critic_net_arch
+        if net_arch is None:
+            arch = self.policy.net_arch
+            net_arch = list(arch.get("vf", [])) if isinstance(arch, dict) else list(arch)
+        input_dim = int(spaces.flatdim(self.observation_space))
+        return nn.Sequential(*create_mlp(input_dim, 1, net_arch, self.policy.activation_fn))
+
+    def _excluded_save_params(self) -> list[str]:
+        # The demo arrays stay out of every checkpoint; ``demos_reference`` keeps where they came from.
+        return [*super()._excluded_save_params(), "demos", "_demo_data"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, torch_vars = super()._get_torch_save_params()
+        return [*state_dicts, "cost_critic", "cost_critic_optimizer"], torch_vars
+
+    def set_demos(self, demos: DemoSource) -> None:
+        """Attach (or replace) the demonstrations, e.g. after ``load()``; checked against the spaces now."""
+        self.demos = demos
+        self._demo_data = None
+        self._resolve_demos()
+
+    def _resolve_demos(self) -> Demonstrations:
+        if self._demo_data is None:
+            source = self.demos
+            if source is None and self.demos_reference is not None:
+                source = self.demos_reference
+            if source is None:
+                raise ValueError(
+                    f"{type(self).__name__} has no demonstrations: pass demos=... to the constructor, to load(path, "
+                    "env=env, demos=...), or call model.set_demos(...) before learn()"
+                )
+            demos = Demonstrations.load(source, self.observation_space, self.action_space)
+            self._demo_data = demos
+            if demos.source is not None:
+                self.demos_reference = demos.source
+        return self._demo_data
+
+    # ------------------------------------------------------------------ rollouts
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer, n_rollout_steps: int) -> bool:
+        watch = _RewardWatch(callback)
+        done = super().collect_rollouts(env, watch, rollout_buffer, n_rollout_steps)  # type: ignore[arg-type]
+        self._rollout_has_reward = watch.seen_reward
+        return done
+
+    # ------------------------------------------------------------------ features and MMD
+    def _features(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """x = [s, a] before standardisation: flat (normalised) observation, action clipped or one-hot."""
+        obs_features = preprocess_obs(obs, self.observation_space, normalize_images=False).reshape(len(obs), -1).float()
+        if isinstance(self.action_space, spaces.Box):
+            # The buffer keeps the unclipped Gaussian samples; the env only ever saw them clipped.
+            low = th.as_tensor(self.action_space.low, device=obs.device, dtype=th.float32)
+            high = th.as_tensor(self.action_space.high, device=obs.device, dtype=th.float32)
+            act_features = th.clamp(actions.reshape(len(actions), -1).float(), low.flatten(), high.flatten())
+        elif isinstance(self.action_space, spaces.Discrete):
+            act_features = F.one_hot(actions.long().flatten(), int(self.action_space.n)).float()
+        else:
+            raise NotImplementedError(f"{type(self).__name__} supports Box and Discrete actions, not {self.action_space}")
+        return th.cat([obs_features, act_features], dim=1)
+
+    def _demo_features(self, demos: Demonstrations) -> th.Tensor:
+        """Demo features through the live VecNormalize statistics (read, never updated)."""
+        obs = demos.obs
+        vec_normalize = self.get_vec_normalize_env()
+        if vec_normalize is not None and vec_normalize.norm_obs:
+            obs = vec_normalize.normalize_obs(obs)
+        obs_t = th.tensor(np.asarray(obs), device=self.device)
+        acts_t = th.tensor(np.asarray(demos.acts), device=self.device)
+        return self._features(obs_t, acts_t)
+
+    @staticmethod
+    def _standardiser(demo_features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        mean = demo_features.mean(dim=0)
+        std = demo_features.std(dim=0) if len(demo_features) > 1 else th.ones_like(mean)
+        # A feature the demos barely vary (one trajectory) would otherwise dominate every distance.
+        floor = th.clamp(std.median() * 0.1, min=1e-6)
+        return mean, th.clamp(std, min=float(floor))
+
+    @staticmethod
+    def _subsample(features: th.Tensor, cap: int | None) -> th.Tensor:
+        if cap is None or len(features) <= cap:
+            return features
+        return features[th.as_tensor(np.random.choice(len(features), cap, replace=False), device=features.device)]
+
+    def _compute_guidance(self) -> float:
+        """Measure MMD^2 of the batch against the demos and write the per-step cost 2 f(x_t) into the buffer."""
+        buffer = self.rollout_buffer
+        demo_x = self._demo_features(self._resolve_demos())
+        agent_x = self._features(
+            obs_as_tensor(buffer.flat_view("observations"), self.device), th.as_tensor(buffer.flat_view("actions"))
+        )
+        mean, std = self._standardiser(demo_x)
+        demo_x, agent_x = (demo_x - mean) / std, (agent_x - mean) / std
+        demo_sub = self._subsample(demo_x, self.mmd_max_demo_samples)
+        agent_sub = self._subsample(agent_x, self.mmd_max_batch_samples)
+        if self.kernel_bandwidth_ is None:
+            if self.bandwidth is None:
+                self.kernel_bandwidth_ = [median_bandwidth(agent_sub, demo_sub)]
+            elif isinstance(self.bandwidth, int | float):
+                self.kernel_bandwidth_ = [float(self.bandwidth)]
+            else:
+                self.kernel_bandwidth_ = [float(sigma) for sigma in self.bandwidth]
+        with th.no_grad():
+            mmd2_now = float(mmd2(agent_sub, demo_sub, self.kernel_bandwidth_, unbiased=self.mmd_estimator == "unbiased"))
+            costs = 2.0 * witness(agent_x, agent_sub, demo_sub, self.kernel_bandwidth_)
+        buffer.set_costs(costs.cpu().numpy())
+        self.logger.record("train/mmd2", mmd2_now)
+        self.logger.record("train/mean_cost", float(costs.mean()))
+        self.logger.record("train/kernel_bandwidth", float(np.mean(self.kernel_bandwidth_)))
+        return mmd2_now
+
+    # ------------------------------------------------------------------ critics
+    def _cost_values(self, obs: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            obs_t = preprocess_obs(obs_as_tensor(obs, self.device), self.observation_space, normalize_images=False)
+            return self.cost_critic(obs_t.reshape(len(obs_t), -1).float()).flatten().cpu().numpy()
+
+    def _fit_critics(self) -> None:
+        """Fit the value critic (as TRPO) and the cost critic on this batch's Monte-Carlo cost-to-go.
+
+        The cost is new every update (the witness depends on the batch), so the cost critic is refit
+        before it serves as the baseline of this batch's cost advantages.
+        """
+        buffer = self.rollout_buffer
+        buffer.compute_cost_returns(
+            self._cost_values(buffer.flat_view("observations")), self._cost_values(self._last_obs), self._last_episode_starts
+        )
+        obs = obs_as_tensor(buffer.flat_view("observations"), self.device)
+        returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
+        cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
+        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        value_losses, cost_losses = [], []
+        for _ in range(self.n_critic_updates):
+            permutation = np.random.permutation(len(obs))
+            for start in range(0, len(obs), self.batch_size):
+                idx = th.as_tensor(permutation[start : start + self.batch_size], device=self.device)
+                value_loss = F.mse_loss(self.policy.predict_values(obs[idx]).flatten(), returns[idx])
+                self.policy.optimizer.zero_grad()
+                value_loss.backward()
+                # Actor parameters (and anything shared with them) move only through the trust-region step.
+                for param in actor_params:
+                    param.grad = None
+                self.policy.optimizer.step()
+
+                obs_batch = preprocess_obs(obs[idx], self.observation_space, normalize_images=False)
+                cost_pred = self.cost_critic(obs_batch.reshape(len(idx), -1).float()).flatten()
+                cost_loss = F.mse_loss(cost_pred, cost_returns[idx])
+                self.cost_critic_optimizer.zero_grad()
+                cost_loss.backward()
+                self.cost_critic_optimizer.step()
+                value_losses.append(value_loss.item())
+                cost_losses.append(cost_loss.item())
+        buffer.compute_cost_advantages(
+            self._cost_values(buffer.flat_view("observations")), self._cost_values(self._last_obs), self._last_episode_starts
+        )
+        self.logger.record("train/value_loss", float(np.mean(value_losses)))
+        self.logger.record("train/cost_value_loss", float(np.mean(cost_losses)))
+        self.logger.record(
+            "train/cost_explained_variance",
+            float(explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())),
+        )
+
+    # ------------------------------------------------------------------ linearisation and line search
+    def _linearise(self) -> LinearisedProblem:
+        """g, b, v = H^-1 g, w = H^-1 b at theta_k, with sb3-contrib's gradient, Fisher product and CG helpers."""
+        data = next(self.rollout_buffer.get(batch_size=None))
+        if self.sub_sampling_factor > 1:
+            data = type(data)(*(tensor[:: self.sub_sampling_factor] for tensor in data))
+        actions = data.actions
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        with th.no_grad():
+            old_distribution = copy.copy(self.policy.get_distribution(data.observations))
+
+        has_reward = self._rollout_has_reward
+        advantages = data.advantages
+        if not has_reward:
+            # A batch without any reward has no information about the return: normalising its
+            # advantages would turn value-function noise into a unit-size gradient.
+            advantages = th.zeros_like(advantages)
+        elif self.normalize_advantage:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        # Centred, not rescaled: b keeps the units of MMD^2 so that b.x predicts its change.
+        cost_advantages = data.cost_advantages - data.cost_advantages.mean()
+
+        def surrogates() -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+            distribution = self.policy.get_distribution(data.observations)
+            ratio = th.exp(distribution.log_prob(actions) - data.old_log_prob)
+            kl = kl_divergence(distribution, old_distribution).mean()
+            return (advantages * ratio).mean(), (cost_advantages * ratio).mean(), kl
+
+        reward_objective, cost_objective, kl_div = surrogates()
+        self.policy.optimizer.zero_grad()
+        actor_params, g, grad_kl, _ = self._compute_actor_grad(kl_div, reward_objective)
+        b = flat_grad(cost_objective, actor_params, retain_graph=True)
+        hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
+        v = conjugate_gradient_solver(hvp, g, max_iter=self.cg_max_steps) if has_reward else th.zeros_like(g)
+        w = conjugate_gradient_solver(hvp, b, max_iter=self.cg_max_steps)
+        reward_0, cost_0 = reward_objective.item(), cost_objective.item()
+
+        def evaluate() -> tuple[float, float, float]:
+            with th.no_grad():
+                reward, cost, kl = surrogates()
+            return float(reward) - reward_0, float(cost) - cost_0, float(kl)
+
+        return LinearisedProblem(actor_params, g.detach(), b.detach(), v.detach(), w.detach(), evaluate, has_reward)
+
+    def _line_search(self, problem: LinearisedProblem, proposal: StepProposal) -> tuple[bool, int, float]:
+        """Backtrack along the step by ``line_search_shrinking_factor`` until ``proposal.accept`` holds.
+
+        Returns (accepted, number of shrinks, KL at the accepted point). No point accepted: theta_k is kept.
+        """
+        params = problem.actor_params
+        original = [param.detach().clone() for param in params]
+        coefficient = 1.0
+        with th.no_grad():
+            for shrinks in range(self.line_search_max_iter):
+                start = 0
+                for param, original_param in zip(params, original, strict=True):
+                    n = param.numel()
+                    param.copy_(original_param + coefficient * proposal.direction[start : start + n].view_as(param))
+                    start += n
+                reward_gain, cost_change, kl = problem.evaluate()
+                if np.isfinite(kl) and proposal.accept(reward_gain, cost_change, kl):
+                    self.logger.record("train/reward_surrogate_gain", reward_gain)
+                    self.logger.record("train/predicted_mmd2_change", cost_change)
+                    return True, shrinks, kl
+                coefficient *= self.line_search_shrinking_factor
+            for param, original_param in zip(params, original, strict=True):
+                param.copy_(original_param)
+        return False, self.line_search_max_iter, 0.0
+
+    # ------------------------------------------------------------------ the update
+    def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
+        """The algorithm-specific part: which step to take from the linearised problem."""
+        raise NotImplementedError
+
+    def _after_update(self) -> None:
+        """Hook run once per update after the policy step (e.g. tolerance or penalty annealing)."""
+
+    def train(self) -> None:
+        self.policy.set_training_mode(True)
+        # The cost critic follows the learning-rate schedule unless it has a rate of its own.
+        optimizers = [self.policy.optimizer] + ([self.cost_critic_optimizer] if self.cost_learning_rate is None else [])
+        self._update_learning_rate(optimizers)
+
+        mmd2_now = self._compute_guidance()
+        self._fit_critics()
+        problem = self._linearise()
+        proposal = self._choose_step(problem, mmd2_now)
+        accepted, shrinks, kl = self._line_search(problem, proposal)
+        self._after_update()
+        self._n_updates += 1
+
+        buffer = self.rollout_buffer
+        self.logger.record("train/step_case", proposal.case, exclude="tensorboard")
+        self.logger.record("train/recovery", float(proposal.case in ("recovery", "no_reward")))
+        self.logger.record("train/batch_has_reward", float(problem.has_reward))
+        self.logger.record("train/q", problem.q)
+        self.logger.record("train/r", problem.r)
+        self.logger.record("train/s", problem.s)
+        for key, value in proposal.info.items():
+            self.logger.record(f"train/{key}", value)
+        self.logger.record("train/is_line_search_success", float(accepted))
+        self.logger.record("train/line_search_shrinks", shrinks)
+        self.logger.record("train/kl_divergence_loss", kl)
+        self.logger.record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
