@@ -9,7 +9,8 @@ the witness function, whose double is the first variation of the (biased) MMD^2 
 distribution, i.e. the quantity that enters the policy update as a per-sample cost.
 
 Kernel matrices are never materialised: all sums are taken over blocks of at most ``chunk_size x chunk_size`` entries
-and accumulated in float64. Gradients flow through ``mmd2`` and ``witness`` by custom autograd functions that
+(row sums within a block in the input dtype) and accumulated across blocks in float64, so memory is
+O(chunk_size^2 + (n + m) d) whatever n * m. Gradients flow through ``mmd2`` and ``witness`` by custom autograd functions that
 recompute the kernel blocks in the backward pass, so differentiating does not store the kernel matrix either.
 """
 
@@ -75,12 +76,12 @@ class _GaussianBlocks:
     """
     Evaluates blocks of the Gaussian kernel matrix between two point sets into reusable buffers.
 
-    Reusing two or three ``chunk_size x chunk_size`` buffers (instead of allocating fresh tensors for every block,
+    Reusing at most three ``chunk_size x chunk_size`` buffers (instead of allocating fresh tensors for every block,
     which costs page faults each time) and getting the squared distances from a single matmul of augmented
     coordinates make the block loop several times faster on CPU.
     """
 
-    def __init__(self, a: Tensor, b: Tensor, sigmas: tuple[float, ...], chunk_size: int, n_buffers: int = 2) -> None:
+    def __init__(self, a: Tensor, b: Tensor, sigmas: tuple[float, ...], chunk_size: int) -> None:
         # the kernel is translation invariant: centring shrinks |a|^2 and |b|^2, hence the cancellation error of
         # |a|^2 + |b|^2 - 2 a.b (which matters in float32 for data far from the origin)
         shift = b.mean(0)
@@ -96,10 +97,13 @@ class _GaussianBlocks:
         if len(sigmas) == 1:
             # fold the exponent scale into the matmul, saving one pass over each block
             self.b_aug.mul_(self.scales[0])
-        size = min(chunk_size, a.shape[0]) * min(chunk_size, b.shape[0])
-        self._buffers = [torch.empty(size, dtype=a.dtype, device=a.device) for _ in range(n_buffers)]
+        self._buffer_size = min(chunk_size, a.shape[0]) * min(chunk_size, b.shape[0])
+        self._buffers: list[Tensor] = []
 
     def _view(self, k: int, rows: int, cols: int) -> Tensor:
+        """Buffer ``k`` (allocated on first use) viewed as a contiguous (rows, cols) block."""
+        while len(self._buffers) <= k:
+            self._buffers.append(self.a.new_empty(self._buffer_size))
         return self._buffers[k][: rows * cols].view(rows, cols)
 
     def _exponents(self, rows: slice, cols: slice, zero_diagonal: bool) -> Tensor:
@@ -163,7 +167,7 @@ class _KernelRowSums(torch.autograd.Function):
         if not (need_a or need_b):
             return None, None, None, None
         chunk_size = ctx.chunk_size
-        blocks = _GaussianBlocks(a, b, ctx.sigmas, chunk_size, n_buffers=3)
+        blocks = _GaussianBlocks(a, b, ctx.sigmas, chunk_size)
         a_c, b_c = blocks.a, blocks.b
         g = grad_rows.to(a.dtype)
         # d k(a_i, b_j) / d a_i = k(a_i, b_j) (b_j - a_i) / sigma^2; with G_ij = g_i sum_s k_s(a_i, b_j) / sigma_s^2:
@@ -213,7 +217,7 @@ class _KernelSelfSum(torch.autograd.Function):
         if not ctx.needs_input_grad[0]:
             return None, None, None
         chunk_size = ctx.chunk_size
-        blocks = _GaussianBlocks(a, a, ctx.sigmas, chunk_size, n_buffers=3)
+        blocks = _GaussianBlocks(a, a, ctx.sigmas, chunk_size)
         a_c = blocks.a
         n = a.shape[0]
         # grad a_i = 2 g sum_l W_il (a_l - a_i) with W = sum_s k_s / sigma_s^2 (symmetric): accumulate W a and W 1

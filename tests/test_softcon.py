@@ -1,0 +1,276 @@
+"""Behaviour of SoftConstraintTRPO on tiny budgets (Pendulum and CartPole, small networks)."""
+
+import csv
+import json
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import TRPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
+
+from sb3_softconstraint import Demonstrations, SoftConstraintTRPO
+
+TINY = dict(n_steps=128, batch_size=64, n_critic_updates=2, cg_max_steps=5, policy_kwargs=dict(net_arch=[16, 16]))
+
+
+def controller_demos(env_id: str, n_steps: int, controller, seed: int = 0) -> Demonstrations:
+    """Demos of a fixed controller (not random: the agent's initial policy must be clearly different)."""
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=seed)
+    records: dict[str, list] = {"obs": [], "acts": [], "episode_starts": [], "rews": []}
+    start = True
+    for _ in range(n_steps):
+        action = controller(obs)
+        records["obs"].append(obs)
+        records["acts"].append(action)
+        records["episode_starts"].append(start)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        records["rews"].append(reward)
+        start = terminated or truncated
+        if start:
+            obs, _ = env.reset()
+    return Demonstrations(**{key: np.array(value) for key, value in records.items()})
+
+
+@pytest.fixture(scope="module")
+def pendulum_demos() -> Demonstrations:
+    # An energy-pumping controller: torque along the angular velocity, saturated.
+    return controller_demos("Pendulum-v1", 400, lambda obs: np.array([2.0 if obs[2] >= 0 else -2.0], dtype=np.float32))
+
+
+@pytest.fixture(scope="module")
+def cartpole_demos() -> Demonstrations:
+    return controller_demos("CartPole-v1", 300, lambda obs: int(obs[2] + 0.5 * obs[3] > 0))
+
+
+def read_progress(folder: Path) -> list[dict[str, str]]:
+    """Rows of progress.csv that carry an update (SB3 dumps the logs before train(), so the first has none)."""
+    with open(folder / "progress.csv") as file:
+        return [row for row in csv.DictReader(file) if row.get("train/mmd2")]
+
+
+def csv_logged(model, folder: Path) -> None:
+    model.set_logger(configure(str(folder), ["csv"]))
+
+
+def actor_vector(model) -> th.Tensor:
+    return th.cat([p.detach().flatten() for name, p in model.policy.named_parameters() if "value" not in name])
+
+
+def collect_one_batch(model) -> None:
+    """Fill the model's rollout buffer once, as learn() does before train()."""
+    _, callback = model._setup_learn(model.n_steps * model.n_envs)
+    callback.on_training_start(locals(), globals())
+    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+
+
+def test_huge_tolerance_gives_trpo_step(pendulum_demos):
+    """With a tolerance MMD^2 can never reach, the update is sb3-contrib TRPO's, parameter for parameter."""
+    kwargs = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
+    ours = SoftConstraintTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=1e6, tolerance_scale="absolute", bandwidth=1.0,
+        seed=3, **kwargs,
+    )
+    theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=3, **kwargs)
+    theirs.policy.load_state_dict(ours.policy.state_dict())
+    collect_one_batch(ours)
+    theirs._setup_learn(256)
+    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
+        setattr(theirs.rollout_buffer, name, getattr(ours.rollout_buffer, name).copy())
+    theirs.rollout_buffer.full = True
+    before = actor_vector(ours).clone()
+
+    th.manual_seed(123)  # both CG solvers start from the same random vector
+    theirs.train()
+    th.manual_seed(123)
+    ours.train()
+
+    assert ours.logger.name_to_value["train/step_case"] == "trpo"
+    assert ours.logger.name_to_value["train/is_line_search_success"] == 1.0
+    assert not th.allclose(actor_vector(ours), before)
+    assert th.allclose(actor_vector(ours), actor_vector(theirs), rtol=1e-5, atol=1e-6)
+
+
+def test_zero_tolerance_drives_mmd_down(tmp_path):
+    """With tolerance ~0 the constraint is always violated: recovery steps pull the batch towards the demos."""
+    demos = controller_demos("Pendulum-v1", 1000, lambda obs: np.array([2.0 if obs[2] >= 0 else -2.0], dtype=np.float32))
+    model = SoftConstraintTRPO(
+        "MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), demos=demos, tolerance=1e-9,
+        tolerance_scale="absolute", tolerance_growth=0.0, seed=0, target_kl=0.05,
+        **{**TINY, "n_steps": 200, "batch_size": 200, "cg_max_steps": 10},
+    )
+    csv_logged(model, tmp_path)
+    model.learn(800 * 13)
+    rows = read_progress(tmp_path)
+    mmd = np.array([float(row["train/mmd2"]) for row in rows])
+    cases = [row["train/step_case"] for row in rows]
+    assert set(cases) <= {"recovery", "constrained"} and cases[0] == "recovery"
+    assert all(float(row["train/constraint_violation"]) > 0 for row in rows)
+    # Each batch is four whole episodes, so MMD^2 is comparable across updates; it falls several-fold.
+    assert mmd[-3:].mean() < 0.3 * mmd[:3].mean(), mmd
+
+
+@pytest.mark.parametrize("scale", ["absolute", "initial"])
+def test_tolerance_anneals_geometrically(pendulum_demos, tmp_path, scale):
+    d0, eps, k = 0.5, 0.1, 4
+    model = SoftConstraintTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=d0, tolerance_growth=eps, tolerance_scale=scale,
+        seed=0, **TINY,
+    )
+    csv_logged(model, tmp_path)
+    model.learn(128 * (k + 1))
+    rows = read_progress(tmp_path)
+    assert len(rows) == k  # updates 0..k-1 are dumped; the (k+1)-th update is not dumped yet
+    first_mmd2 = float(rows[0]["train/mmd2"])
+    expected_d0 = d0 if scale == "absolute" else d0 * first_mmd2
+    logged = [float(row["train/tolerance"]) for row in rows]
+    np.testing.assert_allclose(logged, [expected_d0 * (1 + eps) ** i for i in range(k)], rtol=1e-5)
+    assert model.current_tolerance_ == pytest.approx(expected_d0 * (1 + eps) ** (k + 1), rel=1e-12)
+
+
+def trained_state(model) -> dict:
+    return {
+        "tolerance": model.current_tolerance_,
+        "bandwidth": model.kernel_bandwidth_,
+        "num_timesteps": model.num_timesteps,
+        "n_updates": model._n_updates,
+        "policy": {k: v.clone() for k, v in model.policy.state_dict().items()},
+        "cost_critic": {k: v.clone() for k, v in model.cost_critic.state_dict().items()},
+        "cost_optim": model.cost_critic_optimizer.state_dict(),
+        "policy_optim": model.policy.optimizer.state_dict(),
+    }
+
+
+def assert_same_state(a: dict, b: dict) -> None:
+    assert a["tolerance"] == b["tolerance"] and a["bandwidth"] == b["bandwidth"]
+    assert a["num_timesteps"] == b["num_timesteps"] and a["n_updates"] == b["n_updates"]
+    for key in ("policy", "cost_critic"):
+        for name in a[key]:
+            assert th.equal(a[key][name], b[key][name]), name
+    for key in ("cost_optim", "policy_optim"):
+        state_a, state_b = a[key]["state"], b[key]["state"]
+        assert state_a.keys() == state_b.keys() and len(state_a) > 0
+        for index in state_a:
+            for name in ("exp_avg", "exp_avg_sq"):
+                assert th.equal(state_a[index][name], state_b[index][name])
+
+
+def test_save_load_learn_keeps_state(pendulum_demos, tmp_path):
+    demo_path = pendulum_demos.save(tmp_path / "demos.npz")
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=str(demo_path), tolerance=0.3, tolerance_growth=0.05, seed=0, **TINY)
+    model.learn(2 * 128 * 3)
+    state = trained_state(model)
+    model.save(tmp_path / "model")
+
+    # The demo arrays are not pickled into the zip; only a reference to their file.
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+        assert "demos" not in data and "_demo_data" not in data
+        assert sum(info.file_size for info in archive.infolist()) < 200_000
+    assert "demos.npz" in data["demos_reference"]
+
+    # Load with the constructor's hyperparameters passed again (as rl-zoo3 -i does): learned state survives.
+    loaded = SoftConstraintTRPO.load(tmp_path / "model", env=env, tolerance=0.3, tolerance_growth=0.05)
+    assert_same_state(state, trained_state(loaded))
+    loaded.learn(2 * 128 * 2, reset_num_timesteps=False)
+    assert loaded._n_updates == 5 and loaded.num_timesteps == 2 * 128 * 5
+    assert loaded.current_tolerance_ == pytest.approx(state["tolerance"] * 1.05**2, rel=1e-12)
+    assert loaded.kernel_bandwidth_ == state["bandwidth"]
+
+
+def test_load_without_env_predicts_and_demos_can_be_reattached(pendulum_demos, tmp_path):
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    model.learn(128)
+    model.save(tmp_path / "model")
+    obs = np.zeros(3, dtype=np.float32)
+    expected, _ = model.predict(obs, deterministic=True)
+
+    predictor = SoftConstraintTRPO.load(tmp_path / "model")
+    action, _ = predictor.predict(obs, deterministic=True)
+    np.testing.assert_allclose(action, expected)
+
+    # In-memory demos leave no reference: learning again names the fix.
+    learner = SoftConstraintTRPO.load(tmp_path / "model", env=make_vec_env("Pendulum-v1"))
+    with pytest.raises(ValueError, match="set_demos"):
+        learner.learn(128)
+    learner.set_demos(pendulum_demos)
+    learner.learn(128, reset_num_timesteps=False)
+    assert learner._n_updates == 2
+
+
+def test_same_seed_same_result(pendulum_demos):
+    def run() -> tuple[th.Tensor, float]:
+        model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=7, **TINY)
+        model.learn(128 * 3)
+        return actor_vector(model), model.current_tolerance_
+
+    (params_a, tol_a), (params_b, tol_b) = run(), run()
+    assert th.equal(params_a, params_b) and tol_a == tol_b
+
+
+class _Counter(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.steps = 0
+
+    def _on_step(self) -> bool:
+        self.steps += 1
+        return True
+
+
+def test_discrete_actions_subproc_vecnormalize_callbacks_tensorboard(cartpole_demos, tmp_path):
+    env = VecNormalize(make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv))
+    counter = _Counter()
+    model = SoftConstraintTRPO(
+        "MlpPolicy", env, demos=cartpole_demos, seed=0, tensorboard_log=str(tmp_path / "tb"), **TINY
+    )
+    model.learn(2 * 128 * 2, callback=counter, progress_bar=True)
+    env.close()
+    assert counter.steps == 2 * 128 // 1
+    assert model._n_updates == 2
+    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+
+
+def test_demo_features_use_live_vecnormalize_statistics(pendulum_demos):
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0))
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=pendulum_demos, seed=0, **TINY)
+    model.learn(256)
+    features = model._demo_features(pendulum_demos).numpy()
+    normalised = np.clip((pendulum_demos.obs - env.obs_rms.mean) / np.sqrt(env.obs_rms.var + env.epsilon), -10, 10)
+    np.testing.assert_allclose(features[:, :3], normalised, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(features[:, 3:], np.clip(pendulum_demos.acts, -2, 2))
+
+
+def _save_npz(path: Path, **arrays) -> str:
+    np.savez(path, **arrays)
+    return str(path)
+
+
+def test_bad_demos_raise_clear_errors(pendulum_demos, cartpole_demos, tmp_path):
+    ok = dict(obs=pendulum_demos.obs, acts=pendulum_demos.acts, episode_starts=pendulum_demos.episode_starts)
+    cases = {
+        "does not exist|not found|No such": str(tmp_path / "missing.npz"),
+        "episode_starts": _save_npz(tmp_path / "nokey.npz", obs=ok["obs"], acts=ok["acts"]),
+        "empty|0 pairs": {"obs": np.zeros((0, 3)), "acts": np.zeros((0, 1)), "episode_starts": np.zeros(0, bool)},
+        "rows|length": {**ok, "acts": ok["acts"][:-1]},
+        "NaN|nan": {**ok, "obs": np.where(np.arange(400)[:, None] == 5, np.nan, ok["obs"])},
+        "shape": {**ok, "obs": np.concatenate([ok["obs"], ok["obs"][:, :1]], axis=1)},
+    }
+    for message, source in cases.items():
+        with pytest.raises((ValueError, FileNotFoundError), match=message):
+            SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=source, **TINY)
+    # Discrete actions outside the env's action space.
+    bad_actions = {"obs": cartpole_demos.obs, "acts": cartpole_demos.acts + 2, "episode_starts": cartpole_demos.episode_starts}
+    with pytest.raises(ValueError, match="Discrete|range"):
+        SoftConstraintTRPO("MlpPolicy", "CartPole-v1", demos=bad_actions, **TINY)
+    # No demos at all: learn() names the fix.
+    with pytest.raises(ValueError, match="demos="):
+        SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", **TINY).learn(128)
