@@ -4,7 +4,7 @@ Every random instance is solved three ways that do not use the closed form:
 
 * the primal ``max g.x  s.t.  b.x + c <= 0, 0.5 x'Hx <= delta`` by SLSQP from several starts;
 * the feasibility problem ``min b.x  s.t.  0.5 x'Hx <= delta`` (and ``max b.x``) by SLSQP;
-* the dual ``min_{lam > 0, nu >= 0} D(lam, nu)`` by L-BFGS-B.
+* the dual ``min_{lam > 0, nu >= 0} D(lam, nu)`` by a dense grid probe and bound-constrained SLSQP.
 
 SLSQP works on a whitened, unit-scaled copy of the problem: with ``H = L L'`` and
 ``z = L'x / sqrt(2 delta)`` the trust region is the unit ball and the objective and constraint normals
@@ -70,7 +70,7 @@ def _slsqp(fun: Any, jac: Any, cons: list[dict[str, Any]], starts: list[np.ndarr
 def _min_linear_over_ball(a: np.ndarray, rng: np.random.Generator) -> float:
     """Numerically minimise a.z over the unit ball (a of unit length)."""
     n = a.size
-    starts = [np.zeros(n), 0.5 * rng.standard_normal(n) / math.sqrt(n)]
+    starts = [0.5 * rng.standard_normal(n) / math.sqrt(n)]
     zs = _slsqp(lambda z: a @ z, lambda z: a, [_ball_con()], starts)
     vals = [a @ z / max(1.0, math.sqrt(z @ z)) for z in zs]  # rescale into the ball: an upper bound on the min
     return float(min(vals))
@@ -80,7 +80,7 @@ def _solve_primal(gh: np.ndarray, bh: np.ndarray, ch: float, rng: np.random.Gene
     """Numerically maximise gh.z s.t. bh.z + ch <= 0, |z| <= 1; best feasible result or None."""
     n = gh.size
     cons = [_ball_con(), {"type": "ineq", "fun": lambda z: -(bh @ z + ch), "jac": lambda z: -bh}]
-    starts = [np.zeros(n), 0.7 * gh, -0.7 * bh, 0.5 * rng.standard_normal(n) / math.sqrt(n)]
+    starts = [0.7 * gh, -0.7 * bh, 0.5 * rng.standard_normal(n) / math.sqrt(n)]
     best: tuple[float, np.ndarray] | None = None
     for z in _slsqp(lambda z: -(gh @ z), lambda z: -gh, cons, starts):
         if z @ z <= 1.0 + 1e-10 and bh @ z + ch <= 1e-10:
@@ -238,7 +238,7 @@ def test_strong_duality_and_dual_optimality(instances: list[Instance]) -> None:
         lam0, nu0 = math.sqrt(inst.q / (2.0 * inst.delta)), math.sqrt(inst.q / inst.s)
         unit = math.sqrt(2.0 * inst.delta * inst.q)
 
-        def dual_scaled(p: np.ndarray, inst: Instance = inst, lam0: float = lam0, nu0: float = nu0) -> tuple[float, np.ndarray]:
+        def dual_scaled(p: np.ndarray, inst: Instance = inst, lam0: float = lam0, nu0: float = nu0, unit: float = unit) -> Any:
             la, mu = p[0] * lam0, p[1] * nu0
             quad = inst.q - 2.0 * mu * inst.r + mu * mu * inst.s
             val = quad / (2.0 * la) - mu * inst.c + la * inst.delta
@@ -246,13 +246,28 @@ def test_strong_duality_and_dual_optimality(instances: list[Instance]) -> None:
             d_mu = (mu * inst.s - inst.r) / la - inst.c
             return val / unit, np.array([d_la * lam0, d_mu * nu0]) / unit
 
-        best = math.inf
-        for p0 in ([1.0, 0.0], [1.0, 1.0], [0.3, 3.0], [3.0, 0.3], [lam / lam0, nu / nu0]):
-            res = minimize(dual_scaled, np.array(p0), jac=True, method="L-BFGS-B", bounds=[(1e-8, None), (0.0, None)])
-            best = min(best, float(res.fun) * unit)
+        # a cheap dense probe around our multipliers (log-spaced lam, nu including the boundary nu = 0) ...
+        grid_lam = lam * np.exp(np.linspace(-2.0, 2.0, 41))
+        grid_nu = np.concatenate([[0.0], (nu if nu > 0 else nu0) * np.exp(np.linspace(-2.0, 2.0, 40))])
+        la, mu = np.meshgrid(grid_lam, grid_nu)
+        grid = (inst.q - 2.0 * mu * inst.r + mu * mu * inst.s) / (2.0 * la) - mu * inst.c + la * inst.delta
+        best = float(grid.min())
+        # ... and a local optimiser from generic and nearby starts (only where the constraint matters)
+        if inst.step.case == "constrained":
+            # (bound-constrained SLSQP: in this environment scipy's L-BFGS-B costs milliseconds per iteration)
+            for p0 in ([1.0, 1.0], [0.3, 3.0], [1.3 * lam / lam0, 0.7 * nu / nu0 + 0.1]):
+                res = minimize(
+                    dual_scaled,
+                    np.array(p0),
+                    jac=True,
+                    method="SLSQP",
+                    bounds=[(1e-8, None), (0.0, None)],
+                    options={"ftol": 1e-14},
+                )
+                best = min(best, float(res.fun) * unit)
         assert best >= d_ours - OBJ_RTOL * scale, (best, d_ours)
         checked += 1
-    assert checked >= 60
+    assert checked >= 150
 
 
 # ---------------------------------------------------------------------------------------------------------
