@@ -78,7 +78,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     :param mmd_max_batch_samples: cap on batch pairs entering MMD^2 and the witness; None for all
     :param cost_gamma: discount of the cost returns
     :param cost_gae_lambda: GAE lambda of the cost advantages
-    :param cost_critic_net_arch: hidden layers of the cost critic (None: as the value network)
+    :param cost_critic_net_arch: hidden layers of the cost critic (None: as the value network); small by default,
+        since the witness is smooth and the cost critic is refit every update
     :param cost_learning_rate: Adam learning rate of the cost critic (None: ``learning_rate``)
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
@@ -124,7 +125,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         mmd_max_batch_samples: int | None = None,
         cost_gamma: float = 0.99,
         cost_gae_lambda: float = 0.95,
-        cost_critic_net_arch: list[int] | None = None,
+        cost_critic_net_arch: Sequence[int] | None = (64, 64),
         cost_learning_rate: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,

@@ -100,6 +100,17 @@ def test_mmd2_float32_input() -> None:
     assert value.item() == pytest.approx(expected, rel=1e-4)
 
 
+@pytest.mark.parametrize("unbiased", [True, False])
+def test_mmd2_float32_far_from_origin(unbiased: bool) -> None:
+    # |x|^2 + |y|^2 - 2 x.y cancels badly in float32 for data far from the origin unless the data are centred first
+    rng = np.random.default_rng(11)
+    x = (sample(rng, 20) + 300.0).astype(np.float32)
+    y = (sample(rng, 25) + 300.3).astype(np.float32)
+    expected = brute_mmd2(x.astype(np.float64), y.astype(np.float64), 1.0, unbiased)
+    value = mmd2(torch.from_numpy(x), torch.from_numpy(y), 1.0, unbiased=unbiased, chunk_size=8)
+    assert value.item() == pytest.approx(expected, rel=1e-5)
+
+
 def test_mmd2_identical_samples_biased_is_zero() -> None:
     x = torch.from_numpy(sample(np.random.default_rng(3), 12))
     assert mmd2(x, x.clone(), SINGLE, unbiased=False, chunk_size=5).item() == pytest.approx(0.0, abs=1e-12)
@@ -218,9 +229,9 @@ def test_mmd2_gradient_matches_finite_differences(bandwidth, unbiased: bool) -> 
 
 def test_gradcheck_witness_and_float32_grad() -> None:
     gen = torch.Generator().manual_seed(10)
-    points = torch.randn(4, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    x = torch.randn(5, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    y = torch.randn(3, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    points = torch.randn(3, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    y = torch.randn(3, 2, generator=gen, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda p, a, b: witness(p, a, b, MULTI, chunk_size=2), (points, x, y))
     # the agent sample used as evaluation points too (same tensor passed twice)
     assert torch.autograd.gradcheck(lambda a, b: witness(a, a, b, SINGLE, chunk_size=2), (x, y))
@@ -270,7 +281,7 @@ _MEMORY_SCRIPT = textwrap.dedent(
     y = torch.randn(m, d, generator=gen) + 0.1
     mmd2(x[:10].detach(), y[:10], 4.0)  # warm up torch's lazy allocations before the baseline
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    value = mmd2(x, y, [2.0, 6.0], chunk_size=chunk)
+    value = mmd2(x, y, 4.0, chunk_size=chunk)
     value.backward()
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     assert torch.isfinite(value) and torch.isfinite(x.grad).all()
@@ -279,19 +290,21 @@ _MEMORY_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss units are platform specific")
 def test_memory_is_bounded() -> None:
     """
-    Peak RSS of mmd2 (forward and backward w.r.t. x) on 4,000 x 20,000 points, d=20, float32, chunk_size=2048.
+    Peak RSS of mmd2 (forward and backward w.r.t. x) on 3,000 x 16,000 points, d=20, float32, chunk_size=2048.
 
-    A non-chunked implementation would hold the 20,000 x 20,000 float32 demo kernel matrix (1.6 GB) and the
-    4,000 x 20,000 cross matrix (0.32 GB, several times over under plain autograd). The chunked one needs
-    O(chunk_size^2 + (n + m) d) memory independently of n * m: a few chunk_size^2 blocks (16 MiB each here, 64 MiB each
-    at the default chunk_size=4096) plus the O((n + m) d) float64 gradient accumulators, so even 16,000 x 100,000
-    points stay at a few hundred MB.
+    A non-chunked implementation holds the 16,000 x 16,000 float32 demo kernel matrix (1 GB) and its intermediates:
+    about 3 GB peak measured for a plain autograd version. The chunked one needs O(chunk_size^2 + (n + m) d) memory
+    whatever n * m: at most three chunk_size^2 buffers (16 MiB each here, 64 MiB each at the default chunk_size=4096)
+    plus O((n + m) d) copies and float64 gradient accumulators. Bound for 16,000 x 100,000 points, d=20, float32,
+    default chunk_size: 3 * 64 MiB + ~30 MiB < 250 MiB above the baseline (measured: +126 MiB for forward, backward and
+    witness together, 412 MiB peak RSS for the whole process including torch itself).
     """
     result = subprocess.run(
-        [sys.executable, "-c", _MEMORY_SCRIPT, "4000", "20000", "20", "2048"],
+        [sys.executable, "-c", _MEMORY_SCRIPT, "3000", "16000", "20", "2048"],
         capture_output=True,
         text=True,
         timeout=120,

@@ -129,7 +129,9 @@ class DemoGuidedTRPO(TRPO):
         still evaluated at every pair); None for all
     :param cost_gamma: discount factor of the cost returns
     :param cost_gae_lambda: GAE lambda of the cost advantages
-    :param cost_critic_net_arch: hidden layers of the cost critic; None: the policy's value network layout
+    :param cost_critic_net_arch: hidden layers of the cost critic (with the policy's activation); None: the
+        policy's value network layout. Small by default: the witness is a smooth function and the cost-critic fit
+        runs every update beside the value fit
     :param cost_learning_rate: Adam learning rate of the cost critic; None: ``learning_rate``
     """
 
@@ -161,7 +163,7 @@ class DemoGuidedTRPO(TRPO):
         mmd_max_batch_samples: int | None = None,
         cost_gamma: float = 0.99,
         cost_gae_lambda: float = 0.95,
-        cost_critic_net_arch: list[int] | None = None,
+        cost_critic_net_arch: Sequence[int] | None = (64, 64),
         cost_learning_rate: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -232,9 +234,9 @@ class DemoGuidedTRPO(TRPO):
         net_arch = self.cost_critic_net_arch
         if net_arch is None:
             arch = self.policy.net_arch
-            net_arch = list(arch.get("vf", [])) if isinstance(arch, dict) else list(arch)
+            net_arch = arch.get("vf", []) if isinstance(arch, dict) else arch
         input_dim = int(spaces.flatdim(self.observation_space))
-        return nn.Sequential(*create_mlp(input_dim, 1, net_arch, self.policy.activation_fn))
+        return nn.Sequential(*create_mlp(input_dim, 1, list(net_arch), self.policy.activation_fn))
 
     def _excluded_save_params(self) -> list[str]:
         # The demo arrays stay out of every checkpoint; ``demos_reference`` keeps where they came from.

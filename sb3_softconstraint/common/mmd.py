@@ -131,9 +131,9 @@ class _GaussianBlocks:
             total += torch.mul(exponents, scale, out=tmp).exp_().sum(1)
         return total
 
-    def gradient_weights(self, rows: slice, cols: slice, zero_diagonal: bool = False) -> Tensor:
+    def gradient_weights(self, rows: slice, cols: slice) -> Tensor:
         """The block W_ij = sum_s k_s(a_i, b_j) / sigma_s^2 (valid until the next call)."""
-        exponents = self._exponents(rows, cols, zero_diagonal)
+        exponents = self._exponents(rows, cols, zero_diagonal=False)
         if len(self.sigmas) == 1:
             return exponents.exp_().mul_(1.0 / self.sigmas[0] ** 2)
         weights = self._view(1, *exponents.shape).zero_()
