@@ -3,7 +3,6 @@
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -192,25 +191,28 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         violation = mmd2_now - self.current_tolerance_  # c > 0: the constraint is violated now
         info = {"tolerance": self.current_tolerance_, "constraint_violation": violation}
 
-        def decreases_mmd(reward_gain: float, mmd2_change: float, kl: float) -> bool:
-            return kl <= delta and mmd2_change < 0
-
         if not problem.has_reward:
-            s = problem.s
-            beta = -float(np.sqrt(2 * delta / s)) if s > 1e-12 else 0.0
-            return StepProposal(beta * problem.w, decreases_mmd, "no_reward", info)
+            # Nothing to gain on the return: the demonstrations decide where the agent explores.
+            proposal = self._recovery_proposal(problem, case="no_reward")
+            proposal.info.update(info)
+            return proposal
 
         step = trust_region_step(problem.q, problem.r, problem.s, violation, delta)
-        info.update(lagrange_lambda=step.lam, lagrange_nu=step.nu)
-        direction = step.alpha * problem.v + step.beta * problem.w
+        info.update(lagrange_lambda=step.lam, lagrange_nu=step.nu, q=problem.q, r=problem.r, s=problem.s)
         if step.case == "recovery":
-            return StepProposal(direction, decreases_mmd, step.case, info)
+            # No point of the trust region satisfies the linearised constraint (paper eq. recovery).
+            proposal = self._recovery_proposal(problem)
+            proposal.info.update(info)
+            return proposal
 
+        # The dual's solution x = (v - nu w) / lambda (paper eq. solution), or TRPO's step where the
+        # constraint does not bind; the line search keeps the predicted MMD^2 within the slack.
         slack = max(-violation, 0.0)
 
         def improves_within_constraint(reward_gain: float, mmd2_change: float, kl: float) -> bool:
             return kl <= delta and reward_gain > 0 and mmd2_change <= slack
 
+        direction = step.alpha * problem.v + step.beta * problem.w
         return StepProposal(direction, improves_within_constraint, step.case, info)
 
     def _after_update(self) -> None:

@@ -11,8 +11,8 @@ diagnostics. A subclass only says which step to take from the linearised problem
 import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import partial
-from typing import Any
+from functools import cached_property, partial
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -42,18 +42,28 @@ DemoSource = Demonstrations | str | Any
 class LinearisedProblem:
     """The quantities of the linearised update at theta_k (paper eq. approx_objective).
 
-    ``v = H^-1 g`` and ``w = H^-1 b``; ``q = g.v``, ``r = g.w``, ``s = b.w``. ``evaluate()``
-    returns, at the current actor parameters, the change of the reward surrogate, the change of
-    the cost surrogate (the predicted change of MMD^2) and the mean KL to theta_k.
+    ``g`` and ``b`` are the gradients of the reward and cost surrogates over the actor parameters;
+    ``solve(x)`` is H^-1 x by conjugate gradient on sb3-contrib's damped Fisher-vector product.
+    ``v = H^-1 g`` and ``w = H^-1 b`` are solved on first use, so an algorithm pays only for the
+    solves it needs. ``evaluate()`` returns, at the current actor parameters, the change of the
+    reward surrogate, the change of the cost surrogate (the predicted change of MMD^2) and the
+    mean KL to theta_k.
     """
 
     actor_params: list[nn.Parameter]
     g: th.Tensor
     b: th.Tensor
-    v: th.Tensor
-    w: th.Tensor
+    solve: Callable[[th.Tensor], th.Tensor]
     evaluate: Callable[[], tuple[float, float, float]]
     has_reward: bool
+
+    @cached_property
+    def v(self) -> th.Tensor:
+        return self.solve(self.g) if self.has_reward else th.zeros_like(self.g)
+
+    @cached_property
+    def w(self) -> th.Tensor:
+        return self.solve(self.b)
 
     @property
     def q(self) -> float:
@@ -136,6 +146,8 @@ class DemoGuidedTRPO(TRPO):
     """
 
     rollout_buffer: CostRolloutBuffer
+    #: whether the algorithm measures MMD^2 and needs the per-step cost, its critic and b
+    uses_mmd: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -225,10 +237,11 @@ class DemoGuidedTRPO(TRPO):
     def _setup_model(self) -> None:
         self.rollout_buffer_kwargs = {"cost_gamma": self.cost_gamma, "cost_gae_lambda": self.cost_gae_lambda}
         super()._setup_model()
-        self.cost_critic = self._make_cost_critic().to(self.device)
-        lr = self.cost_learning_rate if self.cost_learning_rate is not None else self.lr_schedule(1.0)
-        self.cost_critic_optimizer = th.optim.Adam(self.cost_critic.parameters(), lr=lr)
         self._rollout_has_reward = True
+        if self.uses_mmd:
+            self.cost_critic = self._make_cost_critic().to(self.device)
+            lr = self.cost_learning_rate if self.cost_learning_rate is not None else self.lr_schedule(1.0)
+            self.cost_critic_optimizer = th.optim.Adam(self.cost_critic.parameters(), lr=lr)
 
     def _make_cost_critic(self) -> nn.Module:
         net_arch = self.cost_critic_net_arch
@@ -244,7 +257,9 @@ class DemoGuidedTRPO(TRPO):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, torch_vars = super()._get_torch_save_params()
-        return [*state_dicts, "cost_critic", "cost_critic_optimizer"], torch_vars
+        if self.uses_mmd:
+            state_dicts = [*state_dicts, "cost_critic", "cost_critic_optimizer"]
+        return state_dicts, torch_vars
 
     def set_demos(self, demos: DemoSource) -> None:
         """Attach (or replace) the demonstrations, e.g. after ``load()``; checked against the spaces now."""
@@ -351,13 +366,14 @@ class DemoGuidedTRPO(TRPO):
         """Fit the value critic (as TRPO) and the cost critic on this batch's Monte-Carlo cost-to-go.
 
         The cost is new every update (the witness depends on the batch), so the cost critic is refit
-        before it serves as the baseline of this batch's cost advantages.
+        before it serves as the baseline of this batch's cost advantages. Both fits share one pass
+        over the minibatches.
         """
         buffer = self.rollout_buffer
-        buffer.compute_cost_returns(
-            self._cost_values(buffer.flat_view("observations")), self._cost_values(self._last_obs), self._last_episode_starts
-        )
-        obs = obs_as_tensor(buffer.flat_view("observations"), self.device)
+        obs_np = buffer.flat_view("observations")
+        if self.uses_mmd:
+            buffer.compute_cost_returns(self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts)
+        obs = obs_as_tensor(obs_np, self.device)
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
         cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
         actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
@@ -373,24 +389,25 @@ class DemoGuidedTRPO(TRPO):
                 for param in actor_params:
                     param.grad = None
                 self.policy.optimizer.step()
-
-                obs_batch = preprocess_obs(obs[idx], self.observation_space, normalize_images=False)
-                cost_pred = self.cost_critic(obs_batch.reshape(len(idx), -1).float()).flatten()
-                cost_loss = F.mse_loss(cost_pred, cost_returns[idx])
-                self.cost_critic_optimizer.zero_grad()
-                cost_loss.backward()
-                self.cost_critic_optimizer.step()
                 value_losses.append(value_loss.item())
-                cost_losses.append(cost_loss.item())
-        buffer.compute_cost_advantages(
-            self._cost_values(buffer.flat_view("observations")), self._cost_values(self._last_obs), self._last_episode_starts
-        )
+                if self.uses_mmd:
+                    obs_batch = preprocess_obs(obs[idx], self.observation_space, normalize_images=False)
+                    cost_pred = self.cost_critic(obs_batch.reshape(len(idx), -1).float()).flatten()
+                    cost_loss = F.mse_loss(cost_pred, cost_returns[idx])
+                    self.cost_critic_optimizer.zero_grad()
+                    cost_loss.backward()
+                    self.cost_critic_optimizer.step()
+                    cost_losses.append(cost_loss.item())
         self.logger.record("train/value_loss", float(np.mean(value_losses)))
-        self.logger.record("train/cost_value_loss", float(np.mean(cost_losses)))
-        self.logger.record(
-            "train/cost_explained_variance",
-            float(explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())),
-        )
+        if self.uses_mmd:
+            buffer.compute_cost_advantages(
+                self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts
+            )
+            self.logger.record("train/cost_value_loss", float(np.mean(cost_losses)))
+            self.logger.record(
+                "train/cost_explained_variance",
+                float(explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())),
+            )
 
     # ------------------------------------------------------------------ linearisation and line search
     def _linearise(self) -> LinearisedProblem:
@@ -424,18 +441,19 @@ class DemoGuidedTRPO(TRPO):
         reward_objective, cost_objective, kl_div = surrogates()
         self.policy.optimizer.zero_grad()
         actor_params, g, grad_kl, _ = self._compute_actor_grad(kl_div, reward_objective)
-        b = flat_grad(cost_objective, actor_params, retain_graph=True)
+        b = flat_grad(cost_objective, actor_params, retain_graph=True) if self.uses_mmd else th.zeros_like(g)
         hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
-        v = conjugate_gradient_solver(hvp, g, max_iter=self.cg_max_steps) if has_reward else th.zeros_like(g)
-        w = conjugate_gradient_solver(hvp, b, max_iter=self.cg_max_steps)
         reward_0, cost_0 = reward_objective.item(), cost_objective.item()
+
+        def solve(vector: th.Tensor) -> th.Tensor:
+            return conjugate_gradient_solver(hvp, vector, max_iter=self.cg_max_steps).detach()
 
         def evaluate() -> tuple[float, float, float]:
             with th.no_grad():
                 reward, cost, kl = surrogates()
             return float(reward) - reward_0, float(cost) - cost_0, float(kl)
 
-        return LinearisedProblem(actor_params, g.detach(), b.detach(), v.detach(), w.detach(), evaluate, has_reward)
+        return LinearisedProblem(actor_params, g.detach(), b.detach(), solve, evaluate, has_reward)
 
     def _line_search(self, problem: LinearisedProblem, proposal: StepProposal) -> tuple[bool, int, float]:
         """Backtrack along the step by ``line_search_shrinking_factor`` until ``proposal.accept`` holds.
@@ -470,13 +488,38 @@ class DemoGuidedTRPO(TRPO):
     def _after_update(self) -> None:
         """Hook run once per update after the policy step (e.g. tolerance or penalty annealing)."""
 
+    def _recovery_proposal(self, problem: LinearisedProblem, case: str = "recovery") -> StepProposal:
+        """Natural-gradient descent on MMD^2 to the edge of the trust region, x = -sqrt(2 delta / s) w (paper eq.
+        recovery); accepted where the KL holds and the predicted MMD^2 decreases."""
+        s, delta = problem.s, self.target_kl
+        beta = -float(np.sqrt(2 * delta / s)) if s > 1e-12 else 0.0
+
+        def decreases_mmd(reward_gain: float, mmd2_change: float, kl: float) -> bool:
+            return kl <= delta and mmd2_change < 0
+
+        return StepProposal(beta * problem.w, decreases_mmd, case, {"s": s})
+
+    def _trpo_proposal(
+        self, problem: LinearisedProblem, gradient: th.Tensor, gain: Callable[[float, float], float], case: str = "trpo"
+    ) -> StepProposal:
+        """TRPO's step along H^-1 ``gradient``, sized to the KL radius; accepted where ``gain(reward, cost)`` > 0."""
+        direction = problem.v if gradient is problem.g else problem.solve(gradient)
+        curvature = float(gradient @ direction)
+        delta = self.target_kl
+        step = np.sqrt(2 * delta / curvature) if curvature > 1e-12 else 0.0
+
+        def improves(reward_gain: float, cost_change: float, kl: float) -> bool:
+            return kl <= delta and gain(reward_gain, cost_change) > 0
+
+        return StepProposal(step * direction, improves, case)
+
     def train(self) -> None:
         self.policy.set_training_mode(True)
         # The cost critic follows the learning-rate schedule unless it has a rate of its own.
-        optimizers = [self.policy.optimizer] + ([self.cost_critic_optimizer] if self.cost_learning_rate is None else [])
-        self._update_learning_rate(optimizers)
+        own_rate = self.cost_learning_rate is not None or not self.uses_mmd
+        self._update_learning_rate([self.policy.optimizer] + ([] if own_rate else [self.cost_critic_optimizer]))
 
-        mmd2_now = self._compute_guidance()
+        mmd2_now = self._compute_guidance() if self.uses_mmd else float("nan")
         self._fit_critics()
         problem = self._linearise()
         proposal = self._choose_step(problem, mmd2_now)
@@ -488,9 +531,6 @@ class DemoGuidedTRPO(TRPO):
         self.logger.record("train/step_case", proposal.case, exclude="tensorboard")
         self.logger.record("train/recovery", float(proposal.case in ("recovery", "no_reward")))
         self.logger.record("train/batch_has_reward", float(problem.has_reward))
-        self.logger.record("train/q", problem.q)
-        self.logger.record("train/r", problem.r)
-        self.logger.record("train/s", problem.s)
         for key, value in proposal.info.items():
             self.logger.record(f"train/{key}", value)
         self.logger.record("train/is_line_search_success", float(accepted))
