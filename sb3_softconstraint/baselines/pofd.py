@@ -1,0 +1,121 @@
+"""POfD: policy optimisation from demonstrations (Kang, Jie, Feng, ICML 2018), a baseline of paper Sec. 5.2."""
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_softconstraint.common.guided import DemoGuidedTRPO, LinearisedProblem, StepProposal
+
+
+class POfD(DemoGuidedTRPO):
+    """
+    TRPO on a reward reshaped by a discriminator between the agent's and the demos' state-action pairs.
+
+    After each rollout a discriminator D (an MLP on the standardised [observation, action] features of
+    the MMD methods) is trained to tell agent pairs (label 1) from demo pairs (label 0) with a few Adam
+    minibatch steps; the reward becomes r - lambda log D_agent(s, a), which is large where the
+    discriminator takes the agent for the demonstrator, and GAE is recomputed on it before the usual
+    TRPO update (Kang et al. 2018, eq. 9: occupancy-measure matching as a penalty). Discriminator weights
+    and optimiser are saved with the model.
+
+    :param policy: the policy model (MlpPolicy, ...)
+    :param env: the environment to learn from
+    :param pofd_coef: lambda, the weight of the discriminator bonus in (possibly VecNormalize'd) reward units
+    :param discriminator_net_arch: hidden layers of the discriminator (tanh)
+    :param discriminator_learning_rate: its Adam learning rate
+    :param discriminator_steps: minibatch steps per update
+    :param discriminator_batch_size: agent pairs and demo pairs per minibatch (each)
+    :param kwargs: every other parameter of :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`
+        (the MMD-specific ones are unused)
+    """
+
+    uses_mmd: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        pofd_coef: float = 0.1,
+        discriminator_net_arch: Sequence[int] = (100, 100),
+        discriminator_learning_rate: float = 3e-4,
+        discriminator_steps: int = 10,
+        discriminator_batch_size: int = 256,
+        **kwargs: Any,
+    ):
+        self.pofd_coef = pofd_coef
+        self.discriminator_net_arch = discriminator_net_arch
+        self.discriminator_learning_rate = discriminator_learning_rate
+        self.discriminator_steps = discriminator_steps
+        self.discriminator_batch_size = discriminator_batch_size
+        super().__init__(policy, env, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        input_dim = spaces.flatdim(self.observation_space) + spaces.flatdim(self.action_space)
+        self.discriminator = nn.Sequential(*create_mlp(input_dim, 1, list(self.discriminator_net_arch), nn.Tanh)).to(
+            self.device
+        )
+        self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=self.discriminator_learning_rate)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, torch_vars = super()._get_torch_save_params()
+        return [*state_dicts, "discriminator", "discriminator_optimizer"], torch_vars
+
+    def _standardised_features(self) -> tuple[th.Tensor, th.Tensor]:
+        """(agent features of the buffer in time-major order, demo features), standardised by the demos."""
+        buffer = self.rollout_buffer
+        demo_x = self._demo_features(self._resolve_demos())
+        agent_x = self._features(
+            obs_as_tensor(buffer.flat_view("observations"), self.device), th.as_tensor(buffer.flat_view("actions"))
+        )
+        mean, std = self._standardiser(demo_x)
+        return (agent_x - mean) / std, (demo_x - mean) / std
+
+    def _train_discriminator(self, agent_x: th.Tensor, demo_x: th.Tensor) -> float:
+        """A few cross-entropy minibatch steps, agent = 1 and demos = 0; returns the final accuracy on the batch."""
+        n = self.discriminator_batch_size
+        for _ in range(self.discriminator_steps):
+            agent_batch = agent_x[th.as_tensor(np.random.randint(len(agent_x), size=n))]
+            demo_batch = demo_x[th.as_tensor(np.random.randint(len(demo_x), size=n))]
+            logits = self.discriminator(th.cat([agent_batch, demo_batch])).flatten()
+            labels = th.cat([th.ones(n), th.zeros(n)]).to(logits.device)
+            loss = F.binary_cross_entropy_with_logits(logits, labels)
+            self.discriminator_optimizer.zero_grad()
+            loss.backward()
+            self.discriminator_optimizer.step()
+        with th.no_grad():
+            agent_right = (self.discriminator(agent_x) > 0).float().mean()
+            demo_right = (self.discriminator(demo_x) <= 0).float().mean()
+        return float(0.5 * (agent_right + demo_right))
+
+    def demo_bonus(self, features: th.Tensor) -> th.Tensor:
+        """-log D_agent(x) for standardised features x: large where D takes the pairs for the demonstrator's."""
+        with th.no_grad():
+            return F.softplus(-self.discriminator(features).flatten())
+
+    def collect_rollouts(self, env: VecEnv, callback: Any, rollout_buffer: Any, n_rollout_steps: int) -> bool:
+        if not super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps):
+            return False
+        agent_x, demo_x = self._standardised_features()
+        accuracy = self._train_discriminator(agent_x, demo_x)
+        bonus = self.demo_bonus(agent_x).cpu().numpy().reshape(rollout_buffer.rewards.shape)
+        rollout_buffer.rewards += self.pofd_coef * bonus
+        with th.no_grad():
+            last_values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))
+        rollout_buffer.compute_returns_and_advantage(last_values, self._last_episode_starts)
+        # The reshaped reward is never all zero: every batch carries a signal.
+        self._rollout_has_reward = True
+        self.logger.record("train/discriminator_accuracy", accuracy)
+        self.logger.record("train/pofd_bonus_mean", float(bonus.mean()))
+        return True
+
+    def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
+        return self._trpo_proposal(problem, problem.g, lambda reward_gain, cost_change: reward_gain)
