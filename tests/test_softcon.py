@@ -1,82 +1,33 @@
 """Behaviour of SoftConstraintTRPO on tiny budgets (Pendulum and CartPole, small networks)."""
 
-import csv
 import json
 import zipfile
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import TINY, actor_vector, collect_one_batch, controller_demos, csv_logged, read_progress
 from sb3_contrib import TRPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
-from sb3_softconstraint import Demonstrations, SoftConstraintTRPO
-
-TINY = dict(n_steps=128, batch_size=64, n_critic_updates=2, cg_max_steps=5, policy_kwargs=dict(net_arch=[16, 16]))
-
-
-def controller_demos(env_id: str, n_steps: int, controller, seed: int = 0) -> Demonstrations:
-    """Demos of a fixed controller (not random: the agent's initial policy must be clearly different)."""
-    env = gym.make(env_id)
-    obs, _ = env.reset(seed=seed)
-    records: dict[str, list] = {"obs": [], "acts": [], "episode_starts": [], "rews": []}
-    start = True
-    for _ in range(n_steps):
-        action = controller(obs)
-        records["obs"].append(obs)
-        records["acts"].append(action)
-        records["episode_starts"].append(start)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        records["rews"].append(reward)
-        start = terminated or truncated
-        if start:
-            obs, _ = env.reset()
-    return Demonstrations(**{key: np.array(value) for key, value in records.items()})
-
-
-@pytest.fixture(scope="module")
-def pendulum_demos() -> Demonstrations:
-    # An energy-pumping controller: torque along the angular velocity, saturated.
-    return controller_demos("Pendulum-v1", 400, lambda obs: np.array([2.0 if obs[2] >= 0 else -2.0], dtype=np.float32))
-
-
-@pytest.fixture(scope="module")
-def cartpole_demos() -> Demonstrations:
-    return controller_demos("CartPole-v1", 300, lambda obs: int(obs[2] + 0.5 * obs[3] > 0))
-
-
-def read_progress(folder: Path) -> list[dict[str, str]]:
-    """Rows of progress.csv that carry an update (SB3 dumps the logs before train(), so the first has none)."""
-    with open(folder / "progress.csv") as file:
-        return [row for row in csv.DictReader(file) if row.get("train/mmd2")]
-
-
-def csv_logged(model, folder: Path) -> None:
-    model.set_logger(configure(str(folder), ["csv"]))
-
-
-def actor_vector(model) -> th.Tensor:
-    return th.cat([p.detach().flatten() for name, p in model.policy.named_parameters() if "value" not in name])
-
-
-def collect_one_batch(model) -> None:
-    """Fill the model's rollout buffer once, as learn() does before train()."""
-    _, callback = model._setup_learn(model.n_steps * model.n_envs)
-    callback.on_training_start(locals(), globals())
-    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+from sb3_softconstraint import SoftConstraintTRPO
 
 
 def test_huge_tolerance_gives_trpo_step(pendulum_demos):
     """With a tolerance MMD^2 can never reach, the update is sb3-contrib TRPO's, parameter for parameter."""
     kwargs = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
     ours = SoftConstraintTRPO(
-        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=1e6, tolerance_scale="absolute", bandwidth=1.0,
-        seed=3, **kwargs,
+        "MlpPolicy",
+        "Pendulum-v1",
+        demos=pendulum_demos,
+        tolerance=1e6,
+        tolerance_scale="absolute",
+        bandwidth=1.0,
+        seed=3,
+        **kwargs,
     )
     theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=3, **kwargs)
     theirs.policy.load_state_dict(ours.policy.state_dict())
@@ -94,16 +45,24 @@ def test_huge_tolerance_gives_trpo_step(pendulum_demos):
 
     assert ours.logger.name_to_value["train/step_case"] == "trpo"
     assert ours.logger.name_to_value["train/is_line_search_success"] == 1.0
-    assert not th.allclose(actor_vector(ours), before)
-    assert th.allclose(actor_vector(ours), actor_vector(theirs), rtol=1e-5, atol=1e-6)
+    step_ours, step_theirs = actor_vector(ours) - before, actor_vector(theirs) - before
+    assert step_theirs.norm() > 1e-3
+    # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
+    assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()
 
 
 def test_zero_tolerance_drives_mmd_down(tmp_path):
     """With tolerance ~0 the constraint is always violated: recovery steps pull the batch towards the demos."""
     demos = controller_demos("Pendulum-v1", 1000, lambda obs: np.array([2.0 if obs[2] >= 0 else -2.0], dtype=np.float32))
     model = SoftConstraintTRPO(
-        "MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4, seed=0), demos=demos, tolerance=1e-9,
-        tolerance_scale="absolute", tolerance_growth=0.0, seed=0, target_kl=0.05,
+        "MlpPolicy",
+        make_vec_env("Pendulum-v1", n_envs=4, seed=0),
+        demos=demos,
+        tolerance=1e-9,
+        tolerance_scale="absolute",
+        tolerance_growth=0.0,
+        seed=0,
+        target_kl=0.05,
         **{**TINY, "n_steps": 200, "batch_size": 200, "cg_max_steps": 10},
     )
     csv_logged(model, tmp_path)
@@ -121,8 +80,14 @@ def test_zero_tolerance_drives_mmd_down(tmp_path):
 def test_tolerance_anneals_geometrically(pendulum_demos, tmp_path, scale):
     d0, eps, k = 0.5, 0.1, 4
     model = SoftConstraintTRPO(
-        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=d0, tolerance_growth=eps, tolerance_scale=scale,
-        seed=0, **TINY,
+        "MlpPolicy",
+        "Pendulum-v1",
+        demos=pendulum_demos,
+        tolerance=d0,
+        tolerance_growth=eps,
+        tolerance_scale=scale,
+        seed=0,
+        **TINY,
     )
     csv_logged(model, tmp_path)
     model.learn(128 * (k + 1))
@@ -229,9 +194,7 @@ class _Counter(BaseCallback):
 def test_discrete_actions_subproc_vecnormalize_callbacks_tensorboard(cartpole_demos, tmp_path):
     env = VecNormalize(make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv))
     counter = _Counter()
-    model = SoftConstraintTRPO(
-        "MlpPolicy", env, demos=cartpole_demos, seed=0, tensorboard_log=str(tmp_path / "tb"), **TINY
-    )
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=cartpole_demos, seed=0, tensorboard_log=str(tmp_path / "tb"), **TINY)
     model.learn(2 * 128 * 2, callback=counter, progress_bar=True)
     env.close()
     assert counter.steps == 2 * 128 // 1

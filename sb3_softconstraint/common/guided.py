@@ -28,7 +28,6 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
-
 from torch.nn import functional as F
 
 from sb3_softconstraint.common.buffers import CostRolloutBuffer
@@ -43,7 +42,8 @@ class LinearisedProblem:
     """The quantities of the linearised update at theta_k (paper eq. approx_objective).
 
     ``g`` and ``b`` are the gradients of the reward and cost surrogates over the actor parameters;
-    ``solve(x)`` is H^-1 x by conjugate gradient on sb3-contrib's damped Fisher-vector product.
+    ``fisher_product(x)`` is sb3-contrib's damped Fisher-vector product H x and ``solve(x)`` is H^-1 x by
+    conjugate gradient on it.
     ``v = H^-1 g`` and ``w = H^-1 b`` are solved on first use, so an algorithm pays only for the
     solves it needs. ``evaluate()`` returns, at the current actor parameters, the change of the
     reward surrogate, the change of the cost surrogate (the predicted change of MMD^2) and the
@@ -54,6 +54,7 @@ class LinearisedProblem:
     g: th.Tensor
     b: th.Tensor
     solve: Callable[[th.Tensor], th.Tensor]
+    fisher_product: Callable[[th.Tensor], th.Tensor]
     evaluate: Callable[[], tuple[float, float, float]]
     has_reward: bool
 
@@ -372,7 +373,9 @@ class DemoGuidedTRPO(TRPO):
         buffer = self.rollout_buffer
         obs_np = buffer.flat_view("observations")
         if self.uses_mmd:
-            buffer.compute_cost_returns(self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts)
+            buffer.compute_cost_returns(
+                self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts
+            )
         obs = obs_as_tensor(obs_np, self.device)
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
         cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
@@ -453,7 +456,10 @@ class DemoGuidedTRPO(TRPO):
                 reward, cost, kl = surrogates()
             return float(reward) - reward_0, float(cost) - cost_0, float(kl)
 
-        return LinearisedProblem(actor_params, g.detach(), b.detach(), solve, evaluate, has_reward)
+        def fisher_product(vector: th.Tensor) -> th.Tensor:
+            return hvp(vector).detach()
+
+        return LinearisedProblem(actor_params, g.detach(), b.detach(), solve, fisher_product, evaluate, has_reward)
 
     def _line_search(self, problem: LinearisedProblem, proposal: StepProposal) -> tuple[bool, int, float]:
         """Backtrack along the step by ``line_search_shrinking_factor`` until ``proposal.accept`` holds.
@@ -504,7 +510,8 @@ class DemoGuidedTRPO(TRPO):
     ) -> StepProposal:
         """TRPO's step along H^-1 ``gradient``, sized to the KL radius; accepted where ``gain(reward, cost)`` > 0."""
         direction = problem.v if gradient is problem.g else problem.solve(gradient)
-        curvature = float(gradient @ direction)
+        # x'Hx of the CG solution, as TRPO sizes its step (not g.v, which CG's truncation makes differ).
+        curvature = float(direction @ problem.fisher_product(direction))
         delta = self.target_kl
         step = np.sqrt(2 * delta / curvature) if curvature > 1e-12 else 0.0
 

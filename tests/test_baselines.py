@@ -1,0 +1,167 @@
+"""Behaviour of the Table 1 baselines on tiny budgets."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from helpers import TINY, actor_vector, collect_one_batch, controller_demos, csv_logged, read_progress
+from sb3_contrib import TRPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_softconstraint import AnnealedMMDPenaltyTRPO, MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO, pretrain_policy
+
+
+def scaled_reward_env(scale: float):
+    return make_vec_env(
+        "Pendulum-v1",
+        n_envs=1,
+        seed=0,
+        wrapper_class=gym.wrappers.TransformReward,
+        wrapper_kwargs={"func": lambda r: scale * r},
+    )
+
+
+def test_mmd_il_ignores_the_reward(pendulum_demos):
+    params = []
+    for scale in (0.0, 1.0):
+        model = MMDImitation("MlpPolicy", scaled_reward_env(scale), demos=pendulum_demos, seed=5, **TINY)
+        model.learn(128 * 3)
+        params.append(actor_vector(model))
+    assert th.equal(params[0], params[1])
+    assert model.logger.name_to_value["train/step_case"] == "recovery"
+
+
+def test_penalty_without_weight_is_trpo(pendulum_demos):
+    kwargs = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
+    ours = MMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_coef=0.0, bandwidth=1.0, seed=3, **kwargs)
+    theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=3, **kwargs)
+    theirs.policy.load_state_dict(ours.policy.state_dict())
+    collect_one_batch(ours)
+    theirs._setup_learn(256)
+    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
+        setattr(theirs.rollout_buffer, name, getattr(ours.rollout_buffer, name).copy())
+    theirs.rollout_buffer.full = True
+    before = actor_vector(ours).clone()
+    th.manual_seed(11)
+    theirs.train()
+    th.manual_seed(11)
+    ours.train()
+    step_ours, step_theirs = actor_vector(ours) - before, actor_vector(theirs) - before
+    assert step_theirs.norm() > 1e-3
+    # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
+    assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()
+
+
+def test_penalty_moves_towards_the_demos_unlike_trpo(pendulum_demos, tmp_path):
+    """A heavy penalty makes the step reduce the predicted MMD^2; with no penalty it need not."""
+    model = MMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_coef=1e3, seed=0, **TINY)
+    csv_logged(model, tmp_path)
+    model.learn(128 * 4)
+    rows = read_progress(tmp_path)
+    changes = [float(row["train/predicted_mmd2_change"]) for row in rows if row.get("train/predicted_mmd2_change")]
+    assert changes and all(change < 0 for change in changes)
+
+
+@pytest.mark.parametrize(
+    "schedule, expected",
+    [
+        ("exponential", lambda k: 2.0 * 0.5**k),
+        ("linear", lambda k: 2.0 * max(0.0, 1 - k / 3)),
+        ("constant", lambda k: 2.0),
+    ],
+)
+def test_penalty_annealing_schedule(pendulum_demos, tmp_path, schedule, expected):
+    model = AnnealedMMDPenaltyTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_coef=2.0, penalty_schedule=schedule,
+        penalty_decay=0.5, penalty_anneal_updates=3, seed=0, **TINY,
+    )  # fmt: skip
+    csv_logged(model, tmp_path)
+    model.learn(128 * 6)
+    logged = [float(row["train/penalty_coef"]) for row in read_progress(tmp_path)]
+    assert len(logged) == 5
+    np.testing.assert_allclose(logged, [expected(k) for k in range(5)])
+    assert model.penalty_at(6) == pytest.approx(expected(6))
+
+
+def test_penalty_schedule_is_validated():
+    with pytest.raises(ValueError, match="penalty_schedule"):
+        MMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", penalty_schedule="cosine")
+
+
+def test_pofd_discriminator_separates_demos_from_a_random_policy(pendulum_demos):
+    model = POfD("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, discriminator_steps=200, **TINY)
+    collect_one_batch(model)  # the initial policy is close to random: N(0, 1) torques
+    agent_x, demo_x = model._standardised_features()
+    with th.no_grad():
+        agent_right = (model.discriminator(agent_x) > 0).float().mean()
+        demo_right = (model.discriminator(demo_x) <= 0).float().mean()
+    assert 0.5 * float(agent_right + demo_right) > 0.9
+    # The reshaped reward is higher near the demos.
+    assert model.demo_bonus(demo_x).mean() > 2 * model.demo_bonus(agent_x).mean()
+    rewards_with_bonus = model.rollout_buffer.rewards.copy()
+    assert model.logger.name_to_value["train/discriminator_accuracy"] > 0.9
+    assert not np.allclose(rewards_with_bonus, 0)
+
+
+def test_bc_lowers_nll_and_clones_a_cartpole_controller():
+    def controller(obs):
+        return int(obs[2] + 0.5 * obs[3] > 0)
+
+    demos = controller_demos("CartPole-v1", 3000, controller)
+    expert_return = demos.episode_returns()[:-1].mean()  # whole episodes only
+    env = make_vec_env("CartPole-v1", n_envs=1, seed=1)
+    model = TRPO("MlpPolicy", env, seed=0)  # the function works on any SB3 on-policy model
+
+    def demo_nll() -> float:
+        with th.no_grad():
+            distribution = model.policy.get_distribution(th.tensor(demos.obs))
+            return -distribution.log_prob(th.tensor(demos.acts)).mean().item()
+
+    nll_before = demo_nll()
+    history = pretrain_policy(model, demos, epochs=10, seed=0)
+    assert demo_nll() < 0.5 * nll_before and history[-1] < history[0]
+    cloned, _ = evaluate_policy(model, env, n_eval_episodes=5, deterministic=True)
+    assert expert_return > 300 and cloned >= 0.8 * expert_return
+
+
+def test_pretrained_trpo_clones_once_and_save_load_keeps_state(pendulum_demos, tmp_path):
+    model = PretrainedTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, pretrain_epochs=5, seed=0, **TINY)
+    model.learn(128)
+    assert model.pretrained_ and len(model.pretrain_history_) == 5
+    model.save(tmp_path / "pre")
+    loaded = PretrainedTRPO.load(tmp_path / "pre", env=model.env, demos=pendulum_demos, pretrain_epochs=5)
+    assert loaded.pretrained_
+    before = actor_vector(loaded).clone()
+    loaded.learn(128, reset_num_timesteps=False)
+    # No second cloning: the history is untouched and only one TRPO update ran.
+    assert len(loaded.pretrain_history_) == 5 and loaded._n_updates == 2
+    assert before.shape == actor_vector(loaded).shape
+
+
+@pytest.mark.parametrize("algo", [MMDImitation, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO, POfD, PretrainedTRPO])
+def test_save_load_keeps_every_piece_of_state(algo, pendulum_demos, tmp_path):
+    model = algo("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    model.learn(128 * 3)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=model.env, demos=pendulum_demos)
+    modules = ["policy"] + (["cost_critic"] if algo.uses_mmd else []) + (["discriminator"] if algo is POfD else [])
+    for name in modules:
+        for key, tensor in getattr(model, name).state_dict().items():
+            assert th.equal(tensor, getattr(loaded, name).state_dict()[key]), (name, key)
+    optimizers = ["cost_critic_optimizer"] * algo.uses_mmd + ["discriminator_optimizer"] * (algo is POfD)
+    for name in optimizers:
+        state, loaded_state = getattr(model, name).state_dict()["state"], getattr(loaded, name).state_dict()["state"]
+        assert state and state.keys() == loaded_state.keys()
+        for index in state:
+            assert th.equal(state[index]["exp_avg"], loaded_state[index]["exp_avg"])
+    assert loaded._n_updates == model._n_updates == 3 and loaded.kernel_bandwidth_ == model.kernel_bandwidth_
+    loaded.learn(128, reset_num_timesteps=False)
+    assert loaded._n_updates == 4
+
+
+@pytest.mark.parametrize("algo", [MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO])
+def test_discrete_actions(algo, cartpole_demos):
+    model = algo("MlpPolicy", "CartPole-v1", demos=cartpole_demos, seed=0, **TINY)
+    model.learn(256)
+    assert model._n_updates == 2
