@@ -25,6 +25,9 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_softconstraint import Demonstrations, SoftConstraintTRPO
 
 
+NETWORKS = {"paper": dict(net_arch=[300, 400], activation_fn=th.nn.Tanh), "sb3": dict(net_arch=[64, 64])}
+
+
 def policy_demos(env_id: str, n_pairs: int, seed: int) -> Demonstrations:
     """Demos of a random policy: the throughput does not depend on what the demos show, only on their size."""
     env = gym.make(env_id)
@@ -64,6 +67,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="runs of each algorithm, interleaved")
     parser.add_argument("--demos", default=None, help="demo .npz (default: 1,000 pairs of a random policy)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--net", choices=sorted(NETWORKS), default="paper", help="paper: 300/400 tanh; sb3: SB3's 64/64")
     parser.add_argument("--out", default=None, help="write the results as JSON here")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -71,8 +75,16 @@ def main() -> None:
     demos = Demonstrations.load(args.demos) if args.demos else policy_demos(args.env, 1000, seed=0)
     # rl-zoo3's TRPO MuJoCo settings with the paper's 300/400 tanh network, identical for both.
     settings = dict(
-        n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95, cg_max_steps=25, cg_damping=0.1,
-        n_critic_updates=20, learning_rate=1e-3, policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh),
+        n_envs=2,
+        n_steps=1024,
+        batch_size=128,
+        gamma=0.99,
+        gae_lambda=0.95,
+        cg_max_steps=25,
+        cg_damping=0.1,
+        n_critic_updates=20,
+        learning_rate=1e-3,
+        policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh),
     )
     results: dict[str, list[float]] = {"trpo": [], "softcon": []}
     for round_ in range(args.rounds):
@@ -88,7 +100,7 @@ def main() -> None:
             "env": args.env,
             "steps_per_run": args.steps,
             "rounds": args.rounds,
-            "settings": {**settings, "policy_kwargs": "net_arch=[300, 400], activation_fn=Tanh"},
+            "settings": {**settings, "policy_kwargs": str(NETWORKS[args.net])},
             "demo_pairs": len(demos),
             "torch_threads": args.threads,
             "steps_per_second": results,
