@@ -24,7 +24,6 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint import Demonstrations, SoftConstraintTRPO
 
-
 NETWORKS = {"paper": dict(net_arch=[300, 400], activation_fn=th.nn.Tanh), "sb3": dict(net_arch=[64, 64])}
 
 

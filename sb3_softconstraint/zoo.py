@@ -1,0 +1,132 @@
+"""rl-zoo3 integration: our algorithms in its registries, their Optuna search spaces, our hyperparameter files.
+
+rl-zoo3 has no plugin mechanism: ``ALGOS`` (shared by train, the experiment manager, enjoy and
+record_video) and the Optuna ``HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER`` are plain dicts, so
+:func:`register` inserts into them before a zoo entry point parses its arguments. The launchers
+(:mod:`sb3_softconstraint.train`, ``.enjoy``, ``.record_video``) call it and default ``--conf-file`` to
+this project's ``hyperparams/<algo>.yml``.
+"""
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import optuna
+from rl_zoo3 import hyperparams_opt, utils
+from rl_zoo3.hyperparams_opt import convert_onpolicy_params, sample_trpo_params
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_softconstraint.baselines import AnnealedMMDPenaltyTRPO, MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO
+from sb3_softconstraint.softcon import SoftConstraintTRPO
+
+#: the project's hyperparameter files, one per algorithm (ours and the zoo's ppo / trpo on the sparse tasks)
+HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
+    "softcon": SoftConstraintTRPO,
+    "mmd_il": MMDImitation,
+    "pretrain": PretrainedTRPO,
+    "pofd": POfD,
+    "penalty": MMDPenaltyTRPO,
+    "penalty_ann": AnnealedMMDPenaltyTRPO,
+}
+
+COST_CRITICS = {"small": [64, 64], "medium": [256, 256]}
+
+
+def _sample_mmd(trial: optuna.Trial) -> dict[str, Any]:
+    """The MMD and cost-critic settings every MMD method shares."""
+    return {
+        # None: median heuristic; otherwise sigma on the standardised features (whose median distance is ~5-20).
+        "bandwidth": trial.suggest_categorical("bandwidth", [None, 2.0, 5.0, 10.0, 20.0]),
+        "cost_gae_lambda": trial.suggest_float("cost_gae_lambda", 0.9, 1.0),
+        "cost_critic_net_arch": trial.suggest_categorical("cost_critic_net_arch", sorted(COST_CRITICS)),
+    }
+
+
+def _extra_samplers() -> dict[str, Callable[[optuna.Trial], dict[str, Any]]]:
+    return {
+        "softcon": lambda trial: {
+            **_sample_mmd(trial),
+            "tolerance": trial.suggest_float("tolerance", 0.01, 1.0, log=True),
+            "tolerance_growth": trial.suggest_float("tolerance_growth", 1e-5, 1e-2, log=True),
+        },
+        "mmd_il": _sample_mmd,
+        "penalty": lambda trial: {
+            **_sample_mmd(trial),
+            "penalty_coef": trial.suggest_float("penalty_coef", 1e-2, 1e2, log=True),
+        },
+        "penalty_ann": lambda trial: {
+            **_sample_mmd(trial),
+            "penalty_coef": trial.suggest_float("penalty_coef", 1e-2, 1e2, log=True),
+            "penalty_decay": trial.suggest_float("penalty_decay", 0.95, 0.999),
+        },
+        "pofd": lambda trial: {
+            "pofd_coef": trial.suggest_float("pofd_coef", 1e-2, 1.0, log=True),
+            "discriminator_learning_rate": trial.suggest_float("discriminator_learning_rate", 1e-5, 1e-3, log=True),
+        },
+        "pretrain": lambda trial: {"pretrain_epochs": trial.suggest_int("pretrain_epochs", 5, 50)},
+    }
+
+
+def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """Trial parameters -> constructor arguments (rl-zoo3's TRPO conversion plus our cost-critic names)."""
+    params = convert_onpolicy_params(sampled_params)
+    if "cost_critic_net_arch" in params:
+        params["cost_critic_net_arch"] = COST_CRITICS[params["cost_critic_net_arch"]]
+    return params
+
+
+def make_sampler(name: str) -> Callable[..., dict[str, Any]]:
+    """rl-zoo3's TRPO search space plus the algorithm's own parameters."""
+    extra = _extra_samplers()[name]
+
+    def sample(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+        params = sample_trpo_params(trial, n_actions, n_envs, additional_args)
+        own = extra(trial)
+        if "cost_critic_net_arch" in own:
+            own["cost_critic_net_arch"] = COST_CRITICS[own["cost_critic_net_arch"]]
+        return {**params, **own}
+
+    return sample
+
+
+def register() -> None:
+    """Insert our algorithms into rl-zoo3's registries (idempotent)."""
+    utils.ALGOS.update(ALGORITHMS)
+    for name in ALGORITHMS:
+        hyperparams_opt.HYPERPARAMS_SAMPLER[name] = make_sampler(name)
+        hyperparams_opt.HYPERPARAMS_CONVERTER[name] = convert_params
+
+
+def default_conf_file(argv: list[str]) -> list[str]:
+    """``argv`` with ``--conf-file hyperparams/<algo>.yml`` added when the user gave none and we ship one."""
+    if any(arg in ("-conf", "--conf-file") or arg.startswith("--conf-file=") for arg in argv):
+        return argv
+    algo = "ppo"
+    for index, arg in enumerate(argv):
+        if arg == "--algo" and index + 1 < len(argv):
+            algo = argv[index + 1]
+        elif arg.startswith("--algo="):
+            algo = arg.split("=", 1)[1]
+    path = HYPERPARAMS_DIR / f"{algo}.yml"
+    return [*argv, "--conf-file", str(path)] if path.is_file() else argv
+
+
+def default_num_threads(argv: list[str]) -> list[str]:
+    """``argv`` with ``--num-threads 1`` unless given: these MLPs are fastest on one torch thread, and two
+    threads fighting over the cores with the simulator made TRPO's Fisher products 20x slower here."""
+    if any(arg == "--num-threads" or arg.startswith("--num-threads=") for arg in argv):
+        return argv
+    return [*argv, "--num-threads", "1"]
+
+
+def run_zoo_entry_point(entry_point: Callable[[], Any], add_conf_file: bool = True, add_num_threads: bool = True) -> Any:
+    """Register, default the configuration to our ``hyperparams/`` and torch to one thread, and hand over."""
+    register()
+    argv = default_num_threads(sys.argv[1:]) if add_num_threads else sys.argv[1:]
+    if add_conf_file:
+        argv = default_conf_file(argv)
+    sys.argv = [sys.argv[0], *argv]
+    return entry_point()
