@@ -1,0 +1,392 @@
+"""Benchmark harness: the paper's Table 1 and ablations, run through rl-zoo3 and reported beside the paper.
+
+    # run (resumable: finished runs are skipped, interrupted ones restart), then aggregate
+    python -m sb3_softconstraint.benchmark run --envs InvertedDoublePendulum-v5 --seeds 0 1 2 \\
+        --budget 500000 --workers 2 --out results/pilot
+    python -m sb3_softconstraint.benchmark report --out results/pilot
+    # an ablation preset instead of Table 1's methods
+    python -m sb3_softconstraint.benchmark run --preset tolerance --envs HalfCheetah-v5 --seeds 0 --out results/ablation
+
+Each run is ``python -m sb3_softconstraint.train`` (rl-zoo3's experiment manager with our hyperparameters)
+in its own folder ``<out>/runs/<run id>/`` with the zoo's logs (``evaluations.npz``, monitor files,
+model, VecNormalize statistics). Its final policy is then evaluated over ``--final-episodes`` episodes
+(deterministic, the original dense reward) into ``final_eval.json``, which marks the run as finished.
+
+``report`` writes ``runs.csv`` (every run), ``table.md`` (mean +- std over seeds per method and task,
+the paper's Table 1 beside it, steps/s per method), ``iqm.md`` / ``iqm.json`` (rliable's IQM with 95%
+stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)) and one
+learning-curve PNG per task from the zoo's ``evaluations.npz``.
+"""
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_softconstraint.zoo import ALGORITHMS, HYPERPARAMS_DIR
+
+PROJECT_ROOT = HYPERPARAMS_DIR.parent
+DEMO_ROOT = PROJECT_ROOT / "demos"
+
+#: Table 1 of the paper: mean and std of the final policy's exact (dense) return over 5 seeds.
+PAPER_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
+    "ppo": {
+        "MountainCarContinuous-v0": (-0.74, 9.61), "InvertedDoublePendulum-v5": (302.77, 37.09),
+        "Hopper-v5": (17.09, 13.54), "Walker2d-v5": (1.54, 5.75), "HalfCheetah-v5": (978.84, 665.61),
+        "Ant-v5": (-2332.95, 2193.85),
+    },
+    "mmd_il": {
+        "MountainCarContinuous-v0": (82.99, 4.57), "InvertedDoublePendulum-v5": (218.43, 13.72),
+        "Hopper-v5": (118.66, 0.38), "Walker2d-v5": (8.88, 6.07), "HalfCheetah-v5": (161.74, 219.85),
+        "Ant-v5": (967.83, 0.87),
+    },
+    "pretrain": {
+        "MountainCarContinuous-v0": (83.35, 6.32), "InvertedDoublePendulum-v5": (8928.79, 388.61),
+        "Hopper-v5": (1356.47, 470.43), "Walker2d-v5": (2607.38, 301.94), "HalfCheetah-v5": (3831.96, 150.30),
+        "Ant-v5": (-5377.25, 1682.56),
+    },
+    "pofd": {
+        "MountainCarContinuous-v0": (45.01, 28.16), "InvertedDoublePendulum-v5": (628.47, 69.36),
+        "Hopper-v5": (32.13, 24.23), "Walker2d-v5": (-1.48, 0.03), "HalfCheetah-v5": (2801.59, 66.03),
+        "Ant-v5": (-68.59, 19.17),
+    },
+    "penalty": {
+        "MountainCarContinuous-v0": (-120.29, 48.30), "InvertedDoublePendulum-v5": (1902.95, 210.41),
+        "Hopper-v5": (1225.03, 296.52), "Walker2d-v5": (286.23, 12.46), "HalfCheetah-v5": (1517.68, 35.85),
+        "Ant-v5": (-3711.12, 794.97),
+    },
+    "penalty_ann": {
+        "MountainCarContinuous-v0": (79.00, 1.04), "InvertedDoublePendulum-v5": (1671.78, 108.80),
+        "Hopper-v5": (1220.10, 112.74), "Walker2d-v5": (282.00, 6.70), "HalfCheetah-v5": (2592.94, 870.04),
+        "Ant-v5": (-116.89, 88.01),
+    },
+    "softcon": {
+        "MountainCarContinuous-v0": (83.46, 1.42), "InvertedDoublePendulum-v5": (9331.40, 5.95),
+        "Hopper-v5": (2329.89, 125.85), "Walker2d-v5": (3483.78, 269.59), "HalfCheetah-v5": (4106.69, 95.47),
+        "Ant-v5": (2645.58, 118.55),
+    },
+}  # fmt: skip
+PAPER_DEMO_RETURN = {
+    "MountainCarContinuous-v0": 81.25, "InvertedDoublePendulum-v5": 1488.28, "Hopper-v5": 969.71,
+    "Walker2d-v5": 1843.75, "HalfCheetah-v5": 2109.80, "Ant-v5": 1942.05,
+}  # fmt: skip
+METHOD_NAMES = {
+    "ppo": "PPO", "trpo": "TRPO", "mmd_il": "MMD-IL", "pretrain": "Pre-train", "pofd": "POfD",
+    "penalty": "Penalty", "penalty_ann": "Penalty + Ann.", "softcon": "Ours (SoftConstraintTRPO)",
+}  # fmt: skip
+TABLE1_ALGOS = ["ppo", "mmd_il", "pretrain", "pofd", "penalty", "penalty_ann", "softcon"]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One (algorithm, task, seed, variant) run; ``params`` are hyperparameter overrides (``-params``)."""
+
+    algo: str
+    env: str
+    seed: int
+    budget: int
+    variant: str = "default"
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.algo}__{self.env}__{self.variant}__s{self.seed}__{self.budget}"
+
+
+# ---------------------------------------------------------------------------- presets
+def _demo_file(env: str, name: str) -> Path:
+    return DEMO_ROOT / env / name
+
+
+def derived_demos(out: Path, env: str, kind: str, value: float, seed: int) -> Path:
+    """A demo file for an ablation: ``amount`` subsamples imperfect_many, ``quality`` mixes expert into it."""
+    from sb3_softconstraint.common.demos import Demonstrations
+
+    path = out / "demos" / env / f"{kind}_{value:g}_seed{seed}.npz"
+    if path.exists():
+        return path
+    many = Demonstrations.load(_demo_file(env, "imperfect_many.npz"))
+    if kind == "amount":
+        demos = many.subsample(int(value), seed=seed)
+    else:
+        expert = Demonstrations.load(_demo_file(env, "expert.npz"))
+        demos = many.mix(expert, ratio=value, seed=seed, n_pairs=min(len(many), len(expert)))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    demos.save(path)
+    return path
+
+
+def build_specs(args: argparse.Namespace) -> list[RunSpec]:
+    specs: list[RunSpec] = []
+    for env in args.envs:
+        for seed in args.seeds:
+            if args.preset == "table1":
+                specs += [RunSpec(algo, env, seed, args.budget) for algo in args.algos]
+            elif args.preset == "tolerance":
+                # Paper Sec. 5.4: fixed tolerance (no annealing), on the paper's raw MMD^2 scale.
+                for d0 in (1.0, 0.1, 1e-3, 1e-6):
+                    params = {"tolerance": d0, "tolerance_scale": "absolute", "tolerance_growth": 0.0}
+                    specs.append(RunSpec("softcon", env, seed, args.budget, f"d0={d0:g}", params))
+            elif args.preset == "annealing":
+                for eps in (0.0, 2e-3, 1e-3, 1e-6):
+                    specs.append(RunSpec("softcon", env, seed, args.budget, f"eps={eps:g}", {"tolerance_growth": eps}))
+            elif args.preset in ("amount", "quality"):
+                values = (50, 100, 500, 1000, 2000, 5000) if args.preset == "amount" else (0.0, 0.25, 0.5, 0.75, 1.0)
+                for value in values:
+                    demos = derived_demos(Path(args.out), env, args.preset, value, seed)
+                    for algo in ("softcon", "pretrain", "pofd"):  # the methods of paper Fig. 3
+                        specs.append(RunSpec(algo, env, seed, args.budget, f"{args.preset}={value:g}", {"demos": str(demos)}))
+    return specs
+
+
+# ---------------------------------------------------------------------------- running
+def _params_args(params: dict[str, Any]) -> list[str]:
+    return ["-params", *(f"{key}:{json.dumps(value) if isinstance(value, str) else value}" for key, value in params.items())]
+
+
+def train_command(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes: int) -> list[str]:
+    command = [
+        sys.executable, "-m", "sb3_softconstraint.train", "--algo", spec.algo, "--env", spec.env,
+        "--seed", str(spec.seed), "-n", str(spec.budget), "-f", str(folder), "--eval-freq", str(eval_freq),
+        "--eval-episodes", str(eval_episodes), "--num-threads", "1",
+    ]  # fmt: skip
+    return command + (_params_args(spec.params) if spec.params else [])
+
+
+def zoo_run_folder(folder: Path, spec: RunSpec) -> Path:
+    return folder / spec.algo / f"{spec.env}_1"
+
+
+def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[str, Any]:
+    """The final policy over ``n_episodes`` episodes of the exact (dense) reward, deterministic actions."""
+    from rl_zoo3.utils import ALGOS
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_softconstraint.envs import make_sparse_vec_env
+    from sb3_softconstraint.zoo import register
+
+    register()
+    model = ALGOS[spec.algo].load(run_folder / f"{spec.env}.zip", device="cpu")
+    env = make_sparse_vec_env(spec.env, n_envs=1, seed=10_000 + spec.seed)
+    stats = run_folder / spec.env / "vecnormalize.pkl"
+    if stats.exists():
+        env = VecNormalize.load(str(stats), env)
+        env.training, env.norm_reward = False, False
+    # The sparse wrapper keeps a Monitor inside, so the episode returns evaluate_policy reads are dense.
+    returns, lengths = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
+    return {"mean": float(np.mean(returns)), "std": float(np.std(returns)), "returns": list(map(float, returns)),
+            "lengths": list(map(int, lengths))}  # fmt: skip
+
+
+def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_episodes: int) -> dict[str, Any]:
+    """Run one spec unless its ``final_eval.json`` exists; a half-written folder is wiped and rerun."""
+    folder = out / "runs" / spec.run_id
+    marker = folder / "final_eval.json"
+    if marker.exists():
+        return json.loads(marker.read_text())
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    command = train_command(spec, folder, eval_freq, eval_episodes)
+    (folder / "command.txt").write_text(" ".join(command) + "\n")
+    start = time.perf_counter()
+    with open(folder / "train.log", "w") as log:
+        result = subprocess.run(command, cwd=PROJECT_ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
+    wall = time.perf_counter() - start
+    if result.returncode != 0:
+        raise RuntimeError(f"{spec.run_id} failed (exit {result.returncode}); see {folder / 'train.log'}")
+    evaluation = final_evaluation(spec, zoo_run_folder(folder, spec), final_episodes)
+    record = {**asdict(spec), "run_id": spec.run_id, "train_wall_s": wall, "steps_per_s": spec.budget / wall,
+              "final_episodes": final_episodes, "final_mean": evaluation["mean"], "final_std": evaluation["std"],
+              "final_returns": evaluation["returns"]}  # fmt: skip
+    marker.write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def run(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    specs = build_specs(args)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "specs.json").write_text(json.dumps([asdict(spec) for spec in specs], indent=2) + "\n")
+    (out / "command.txt").write_text("python -m sb3_softconstraint.benchmark " + " ".join(sys.argv[1:]) + "\n")
+    eval_freq = args.eval_freq or max(args.budget // 20, 1)
+
+    def job(spec: RunSpec) -> None:
+        try:
+            record = execute(spec, out, eval_freq, args.eval_episodes, args.final_episodes)
+            print(f"done {spec.run_id}: {record['final_mean']:.1f} +- {record['final_std']:.1f}", flush=True)
+        except Exception as error:  # one failed run must not stop the others
+            print(f"FAILED {spec.run_id}: {error}", flush=True)
+
+    # Threads only wait on the training subprocesses: N workers = N processes, one core each.
+    with ThreadPoolExecutor(max_workers=args.workers) as pool:
+        list(pool.map(job, specs))
+
+
+# ---------------------------------------------------------------------------- reporting
+def load_records(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(path.read_text()) for path in sorted((out / "runs").glob("*/final_eval.json"))]
+
+
+def random_returns() -> dict[str, float]:
+    """Random-policy dense returns per task, from the committed calibration (``demos/calibration.json``)."""
+    path = DEMO_ROOT / "calibration.json"
+    if not path.exists():
+        return {}
+    data = json.loads(path.read_text())
+    return {env: entry["random_policy"]["dense_mean"] for env, entry in data.items() if "random_policy" in entry}
+
+
+def demo_returns() -> dict[str, float]:
+    """Our shipped imperfect demo's return per task (from its manifest)."""
+    result = {}
+    for manifest in DEMO_ROOT.glob("*/manifest.json"):
+        data = json.loads(manifest.read_text())
+        value = data.get("imperfect", {}).get("mean_return")
+        if value is not None:
+            result[data.get("env", manifest.parent.name)] = float(value)
+    return result
+
+
+def write_table(records: list[dict[str, Any]], out: Path) -> None:
+    groups: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {}
+    for record in records:
+        groups.setdefault((record["env"], record["variant"], record["algo"], record["budget"]), []).append(record)
+    demos = demo_returns()
+    lines = [
+        "| task | budget | variant | method | seeds | ours: mean +- std | paper Table 1 | steps/s (wall) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, variant, algo, budget), group in sorted(groups.items()):
+        finals = [record["final_mean"] for record in group]
+        paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
+        paper_text = f"{paper[0]:.2f} +- {paper[1]:.2f}" if paper else "-"
+        speed = np.mean([record["steps_per_s"] for record in group])
+        lines.append(
+            f"| {env} | {budget:,} | {variant} | {METHOD_NAMES.get(algo, algo)} | {len(group)} | "
+            f"{np.mean(finals):.2f} +- {np.std(finals):.2f} | {paper_text} | {speed:.0f} |"
+        )
+    shown = [f"{env} {demos[env]:.2f} / {PAPER_DEMO_RETURN[env]:.2f}" for env in sorted(demos) if env in PAPER_DEMO_RETURN]
+    lines += ["", "Demo returns (ours / paper): " + ", ".join(shown)]
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
+    """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    randoms, demos = random_returns(), demo_returns()
+    table1 = [record for record in records if record["variant"] == "default" and record["env"] in demos]
+    envs = sorted({record["env"] for record in table1})
+    scores: dict[str, np.ndarray] = {}
+    for algo in sorted({record["algo"] for record in table1}):
+        per_env = []
+        for env in envs:
+            finals = [r["final_mean"] for r in table1 if r["algo"] == algo and r["env"] == env]
+            low = randoms.get(env, 0.0)
+            per_env.append([(value - low) / (demos[env] - low) for value in finals])
+        n_seeds = min(len(values) for values in per_env)
+        if n_seeds == 0:
+            continue
+        scores[algo] = np.array([values[:n_seeds] for values in per_env]).T  # (runs, tasks)
+    if not scores:
+        return
+    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    result = {algo: {"iqm": float(point[algo][0]), "ci95": [float(intervals[algo][0][0]), float(intervals[algo][1][0])],
+                     "runs_per_task": int(scores[algo].shape[0])} for algo in scores}  # fmt: skip
+    (out / "iqm.json").write_text(json.dumps({"tasks": envs, "normalisation": "(R - random) / (demo - random)",
+                                              "methods": result}, indent=2) + "\n")  # fmt: skip
+    lines = ["| method | IQM of normalised return | 95% CI | runs per task |", "|---|---|---|---|"]
+    for algo, value in sorted(result.items(), key=lambda item: -item[1]["iqm"]):
+        low, high = value["ci95"]
+        name, runs = METHOD_NAMES.get(algo, algo), value["runs_per_task"]
+        lines.append(f"| {name} | {value['iqm']:.3f} | [{low:.3f}, {high:.3f}] | {runs} |")
+    lines.append(f"\nTasks: {', '.join(envs)}; normalisation (R - random) / (demo - random).")
+    (out / "iqm.md").write_text("\n".join(lines) + "\n")
+
+
+def write_curves(records: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for env in sorted({record["env"] for record in records}):
+        figure, axis = plt.subplots(figsize=(7, 4.5))
+        series: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        for record in records:
+            if record["env"] != env:
+                continue
+            spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
+            path = zoo_run_folder(out / "runs" / spec.run_id, spec) / "evaluations.npz"
+            if path.exists():
+                data = np.load(path)
+                label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
+                series.setdefault(label, []).append((data["timesteps"], data["results"].mean(axis=1)))
+        for label, runs in sorted(series.items()):
+            length = min(len(steps) for steps, _ in runs)
+            steps = runs[0][0][:length]
+            values = np.array([returns[:length] for _, returns in runs])
+            axis.plot(steps, values.mean(axis=0), label=f"{label} ({len(runs)})")
+            if len(runs) > 1:
+                axis.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.15)
+        if env in PAPER_DEMO_RETURN:
+            axis.axhline(PAPER_DEMO_RETURN[env], color="grey", linestyle="--", linewidth=1, label="paper's demo return")
+        axis.set(title=f"{env} (sparse reward; dense evaluation return)", xlabel="environment steps", ylabel="return")
+        axis.legend(fontsize=7)
+        figure.tight_layout()
+        figure.savefig(out / f"curves_{env}.png", dpi=110)
+        plt.close(figure)
+
+
+def report(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    records = load_records(out)
+    if not records:
+        raise SystemExit(f"no finished runs under {out / 'runs'}")
+    columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
+               "steps_per_s", "train_wall_s"]  # fmt: skip
+    with open(out / "runs.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(records)
+    write_table(records, out)
+    write_iqm(records, out)
+    write_curves(records, out)
+    print((out / "table.md").read_text())
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    run_parser = commands.add_parser("run", help="run (algorithm x task x seed), resumable")
+    run_parser.add_argument("--preset", choices=["table1", "amount", "quality", "tolerance", "annealing"], default="table1")
+    run_parser.add_argument("--algos", nargs="+", default=TABLE1_ALGOS, choices=sorted([*ALGORITHMS, "ppo", "trpo"]))
+    run_parser.add_argument("--envs", nargs="+", default=["InvertedDoublePendulum-v5", "Hopper-v5"])
+    run_parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    run_parser.add_argument("--budget", type=int, default=500_000, help="environment steps per run")
+    run_parser.add_argument("--workers", type=int, default=2, help="training processes at a time (one core each)")
+    run_parser.add_argument("--eval-freq", type=int, default=0, help="zoo evaluation period (default: budget / 20)")
+    run_parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per periodic evaluation")
+    run_parser.add_argument("--final-episodes", type=int, default=50, help="episodes of the final evaluation")
+    run_parser.add_argument("--out", default="results/benchmark")
+    report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
+    report_parser.add_argument("--out", default="results/benchmark")
+    args = parser.parse_args(argv)
+    run(args) if args.command == "run" else report(args)
+
+
+if __name__ == "__main__":
+    main()
