@@ -17,7 +17,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint import SoftConstraintTRPO
-from sb3_softconstraint.envs import make_sparse_vec_env
+from sb3_softconstraint.envs import SparseReturnLogger, make_sparse_vec_env
 
 DEMO_ROOT = Path(__file__).resolve().parent.parent / "demos"
 
@@ -50,7 +50,7 @@ def main() -> None:
         verbose=1,
     )
     model.set_logger(configure(str(log_dir), ["stdout", "csv"]))
-    model.learn(args.timesteps)
+    model.learn(args.timesteps, callback=SparseReturnLogger())  # rollout/sparse_ep_rew_mean beside the dense
     model.save(log_dir / "model")
     env.save(str(log_dir / "vecnormalize.pkl"))
 
