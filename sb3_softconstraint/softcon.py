@@ -4,12 +4,12 @@ from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
+from sb3_contrib.trpo.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
 from sb3_softconstraint.common.trust_region import trust_region_step
-from sb3_contrib.trpo.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
 SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraintTRPO")
 

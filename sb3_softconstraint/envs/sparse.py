@@ -50,9 +50,10 @@ FORWARD_DISTANCE: dict[str, float] = {
     "HalfCheetah-v5": 5.0,
     "Ant-v5": 5.0,
 }
-#: S3: height of the second pole's tip above which a step earns +1 (the pole is fully upright at 1.2, and the task
-#: terminates at 1.0). Initial states are within 0.1 rad of upright, so a random policy's first steps are close.
-TIP_HEIGHT_THRESHOLD: float = 1.199
+#: S3: height of the second pole's tip above which a step earns +1. Fully upright the tip is at 1.2 (the task
+#: terminates below 1.0), so this asks for both poles within about 0.03 rad of upright. Initial states are up to
+#: 0.1 rad off, so a random policy earns a little in its first steps (see demos/calibration.json).
+TIP_HEIGHT_THRESHOLD: float = 1.1995
 
 
 #: Set this environment variable to ``1`` to make :class:`SparseReward` pass the dense reward through (the sparse one

@@ -1,0 +1,529 @@
+"""Train PPO experts on the dense reward and record (imperfect) demonstrations from their checkpoints.
+
+Paper Sec. 5.1 (Jing et al., AAAI 2020): each task's demonstrator is a policy trained with PPO on the original
+dense reward; the *imperfect* demonstration is one trajectory of an intermediate checkpoint whose return is close
+to Table 1's "Demo" row, the *expert* demonstrations come from the final policy.
+
+Two sub-commands::
+
+    # train in the background; checkpoints (model + VecNormalize statistics) and their deterministic evaluation
+    # returns go to runs/experts/<env>/seed<seed>/ (checkpoints.csv is appended as training goes)
+    python -m sb3_softconstraint.experts train --env InvertedDoublePendulum-v5 --seed 0
+
+    # pick the checkpoint closest to the paper's Demo value and write demos/<env>/
+    python -m sb3_softconstraint.experts record --env InvertedDoublePendulum-v5 --seed 0
+
+Evaluation and recording share :func:`rollout`: a plain (un-vectorised) Gymnasium env reset with an explicit seed,
+a deterministic policy fed observations normalised with the checkpoint's frozen VecNormalize statistics, and the raw
+observations / executed (clipped) actions / dense rewards stored. A trajectory is therefore reproduced exactly by
+replaying its policy with its seed, which is what the manifest records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_softconstraint.common.demos import Demonstrations
+
+__all__ = [
+    "DEMO_RETURNS",
+    "EXPERT_HYPERPARAMS",
+    "CheckpointEvaluator",
+    "Rollout",
+    "checkpoint_schedule",
+    "load_policy",
+    "rollout",
+    "main",
+]
+
+#: Table 1's "Demo" row: return of the imperfect demonstration per task (paper Sec. 5.1).
+DEMO_RETURNS: dict[str, float] = {
+    "MountainCarContinuous-v0": 81.25,
+    "InvertedDoublePendulum-v5": 1488.28,
+    "Hopper-v5": 969.71,
+    "HalfCheetah-v5": 2109.80,
+    "Walker2d-v5": 1843.75,
+    "Ant-v5": 1942.05,
+}
+
+_ZOO_MUJOCO_POLICY = (
+    "dict(log_std_init=-2, ortho_init=False, activation_fn=nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256]))"
+)
+
+#: PPO hyperparameters, copied from rl-zoo3 2.9.2's ``hyperparams/ppo.yml``; v5 ids are not in it, so the entry of
+#: the closest id is used (named in ``zoo_entry``). ``policy_kwargs`` is kept as the zoo's string (evaluated with
+#: ``nn = torch.nn``) so the manifest shows exactly what was used.
+EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "InvertedDoublePendulum-v5": dict(
+        zoo_entry="InvertedDoublePendulum-v2",
+        n_envs=1,
+        n_timesteps=1_000_000,
+        batch_size=512,
+        n_steps=128,
+        gamma=0.98,
+        learning_rate=0.000155454,
+        ent_coef=1.05057e-06,
+        clip_range=0.4,
+        n_epochs=10,
+        gae_lambda=0.8,
+        max_grad_norm=0.5,
+        vf_coef=0.695929,
+    ),
+    "MountainCarContinuous-v0": dict(
+        zoo_entry="MountainCarContinuous-v0",
+        n_envs=1,
+        n_timesteps=20_000,
+        batch_size=256,
+        n_steps=8,
+        gamma=0.9999,
+        learning_rate=7.77e-05,
+        ent_coef=0.00429,
+        clip_range=0.1,
+        n_epochs=10,
+        gae_lambda=0.9,
+        max_grad_norm=5,
+        vf_coef=0.19,
+        use_sde=True,
+        policy_kwargs="dict(log_std_init=-3.29, ortho_init=False)",
+    ),
+    "Hopper-v5": dict(
+        zoo_entry="Hopper-v4",
+        n_envs=1,
+        n_timesteps=1_000_000,
+        batch_size=32,
+        n_steps=512,
+        gamma=0.999,
+        learning_rate=9.80828e-05,
+        ent_coef=0.00229519,
+        clip_range=0.2,
+        n_epochs=5,
+        gae_lambda=0.99,
+        max_grad_norm=0.7,
+        vf_coef=0.835671,
+        policy_kwargs=_ZOO_MUJOCO_POLICY,
+    ),
+    "HalfCheetah-v5": dict(
+        zoo_entry="HalfCheetah-v4",
+        n_envs=1,
+        n_timesteps=1_000_000,
+        batch_size=64,
+        n_steps=512,
+        gamma=0.98,
+        learning_rate=2.0633e-05,
+        ent_coef=0.000401762,
+        clip_range=0.1,
+        n_epochs=20,
+        gae_lambda=0.92,
+        max_grad_norm=0.8,
+        vf_coef=0.58096,
+        policy_kwargs=_ZOO_MUJOCO_POLICY,
+    ),
+    "Walker2d-v5": dict(
+        zoo_entry="Walker2d-v4",
+        n_envs=1,
+        n_timesteps=1_000_000,
+        batch_size=32,
+        n_steps=512,
+        gamma=0.99,
+        learning_rate=5.05041e-05,
+        ent_coef=0.000585045,
+        clip_range=0.1,
+        n_epochs=20,
+        gae_lambda=0.95,
+        max_grad_norm=1,
+        vf_coef=0.871923,
+    ),
+    # rl-zoo3's Ant-v4 entry is the MuJoCo default: SB3's PPO defaults with normalisation
+    "Ant-v5": dict(zoo_entry="Ant-v4", n_envs=1, n_timesteps=1_000_000),
+}
+
+#: Episode seeds: checkpoint evaluation / imperfect candidates use EVAL_SEED + i, the many-pairs sets their own range
+EVAL_SEED = 10_000
+MANY_SEED = 20_000
+EXPERT_SEED = 30_000
+CHECKPOINT_CSV = "checkpoints.csv"
+_CSV_FIELDS = ["step", "mean_return", "std_return", "min_return", "max_return", "mean_length", "n_episodes", "wall_s"]
+
+
+def _ppo_kwargs(env_id: str) -> dict[str, Any]:
+    """Constructor keyword arguments of PPO for ``env_id`` (the zoo entry without the zoo-only keys)."""
+    kwargs = {k: v for k, v in EXPERT_HYPERPARAMS[env_id].items() if k not in ("zoo_entry", "n_envs", "n_timesteps")}
+    if "policy_kwargs" in kwargs:
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"nn": torch.nn, "dict": dict})  # the zoo's own syntax
+    return kwargs
+
+
+def checkpoint_schedule(total_timesteps: int, early_until: int, early_freq: int, freq: int) -> list[int]:
+    """Steps at which checkpoints are taken: every ``early_freq`` steps up to ``early_until``, then every ``freq``.
+
+    :param total_timesteps: training budget; it is always the last checkpoint
+    :param early_until: end of the densely checkpointed phase (returns change fast early in training)
+    :param early_freq: checkpoint period during the early phase
+    :param freq: checkpoint period afterwards
+    :return: sorted, unique checkpoint steps
+    """
+    steps = set(range(early_freq, min(early_until, total_timesteps) + 1, early_freq))
+    steps |= set(range(early_until + freq, total_timesteps + 1, freq))
+    steps.add(total_timesteps)
+    return sorted(s for s in steps if s > 0)
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One episode of a deterministic policy: raw observations, executed actions and dense rewards."""
+
+    obs: np.ndarray
+    acts: np.ndarray
+    rews: np.ndarray
+    seed: int
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.rews.sum(dtype=np.float64))
+
+    def __len__(self) -> int:
+        return len(self.rews)
+
+
+def rollout(model: PPO, obs_normalizer: VecNormalize | None, env: gym.Env, seed: int) -> Rollout:
+    """Run one episode of ``model``'s deterministic policy in ``env`` reset with ``seed``.
+
+    :param model: the policy
+    :param obs_normalizer: VecNormalize whose (frozen) statistics normalise observations for the policy, or None
+    :param env: a plain Gymnasium env (not vectorised, not normalised), so that recorded observations are raw
+    :param seed: seed of ``env.reset``; the same seed reproduces the episode
+    :return: the recorded episode
+    """
+    obs, _ = env.reset(seed=seed)
+    observations, actions, rewards = [], [], []
+    done = False
+    while not done:
+        policy_obs = obs_normalizer.normalize_obs(obs) if obs_normalizer is not None else obs
+        action, _ = model.predict(policy_obs, deterministic=True)  # predict() clips Box actions to the bounds
+        observations.append(np.array(obs))
+        actions.append(np.array(action))
+        obs, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(float(reward))
+        done = terminated or truncated
+    return Rollout(np.stack(observations), np.stack(actions), np.asarray(rewards, dtype=np.float64), seed)
+
+
+def evaluate(model: PPO, obs_normalizer: VecNormalize | None, env: gym.Env, seeds: Sequence[int]) -> list[Rollout]:
+    """Roll out one deterministic episode per seed (see :func:`rollout`)."""
+    return [rollout(model, obs_normalizer, env, seed) for seed in seeds]
+
+
+def load_policy(model_path: str | Path, vecnormalize_path: str | Path | None, env_id: str) -> tuple[PPO, VecNormalize | None]:
+    """Load a checkpoint for evaluation: the PPO model and its frozen observation normaliser.
+
+    :param model_path: the model ``.zip``
+    :param vecnormalize_path: the VecNormalize ``.pkl`` saved with it (None if the model was trained without)
+    :param env_id: Gymnasium id of the task
+    :return: the model (on CPU) and the normaliser (``training=False``, ``norm_reward=False``) or None
+    """
+    model = PPO.load(model_path, device="cpu")
+    if vecnormalize_path is None:
+        return model, None
+    normalizer = VecNormalize.load(str(vecnormalize_path), make_vec_env(env_id, n_envs=1))
+    normalizer.training = False
+    normalizer.norm_reward = False
+    return model, normalizer
+
+
+class CheckpointEvaluator(BaseCallback):
+    """Save the model and its VecNormalize statistics at given steps and evaluate each checkpoint deterministically.
+
+    Each evaluation appends one row to ``<save_dir>/checkpoints.csv`` as soon as it is done, so a running training
+    can be inspected (and a demo recorded) before it ends.
+
+    :param save_dir: folder of the checkpoints ``ckpt_<step>.zip`` / ``ckpt_<step>_vecnormalize.pkl``
+    :param steps: checkpoint steps (see :func:`checkpoint_schedule`)
+    :param env_id: Gymnasium id of the evaluation env
+    :param n_eval_episodes: deterministic episodes per checkpoint, seeded ``EVAL_SEED + i``
+    :param verbose: 1 prints one line per checkpoint
+    """
+
+    def __init__(self, save_dir: Path, steps: Sequence[int], env_id: str, n_eval_episodes: int = 5, verbose: int = 1):
+        super().__init__(verbose)
+        self.save_dir = Path(save_dir)
+        self.pending = sorted(steps)
+        self.n_eval_episodes = n_eval_episodes
+        self.eval_env = gym.make(env_id)
+        self.start_time = time.time()
+
+    def _on_training_start(self) -> None:
+        self.pending = [s for s in self.pending if s > self.num_timesteps]
+
+    def _on_step(self) -> bool:
+        if self.pending and self.num_timesteps >= self.pending[0]:
+            while self.pending and self.num_timesteps >= self.pending[0]:
+                self.pending.pop(0)
+            self.checkpoint()
+        return True
+
+    def checkpoint(self) -> None:
+        """Save and evaluate the current policy (called at each scheduled step)."""
+        step = self.num_timesteps
+        self.model.save(self.save_dir / f"ckpt_{step}.zip")
+        vec_normalize = self.model.get_vec_normalize_env()
+        if vec_normalize is not None:
+            vec_normalize.save(str(self.save_dir / f"ckpt_{step}_vecnormalize.pkl"))
+        # normalize_obs() does not update the statistics, so evaluation sees exactly the saved ones
+        episodes = evaluate(self.model, vec_normalize, self.eval_env, [EVAL_SEED + i for i in range(self.n_eval_episodes)])
+        returns = np.array([e.episode_return for e in episodes])
+        row = dict(
+            step=step,
+            mean_return=float(returns.mean()),
+            std_return=float(returns.std()),
+            min_return=float(returns.min()),
+            max_return=float(returns.max()),
+            mean_length=float(np.mean([len(e) for e in episodes])),
+            n_episodes=len(episodes),
+            wall_s=round(time.time() - self.start_time, 1),
+        )
+        csv_path = self.save_dir / CHECKPOINT_CSV
+        new_file = not csv_path.exists()
+        with open(csv_path, "a", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=_CSV_FIELDS)
+            if new_file:
+                writer.writeheader()
+            writer.writerow(row)
+        self.logger.record("eval/checkpoint_mean_return", row["mean_return"])
+        if self.verbose:
+            print(f"checkpoint {step}: return {row['mean_return']:.2f} +- {row['std_return']:.2f}", flush=True)
+
+
+def read_checkpoints(run_dir: Path) -> list[dict[str, float]]:
+    """Rows of ``checkpoints.csv`` (one per evaluated checkpoint, last row per step wins after a resume)."""
+    with open(run_dir / CHECKPOINT_CSV) as file:
+        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items()} for r in csv.DictReader(file)}
+    return [rows[s] for s in sorted(rows)]
+
+
+def default_run_dir(env_id: str, seed: int) -> Path:
+    return Path("runs") / "experts" / env_id / f"seed{seed}"
+
+
+def train(args: argparse.Namespace) -> None:
+    """Train (or resume) a PPO expert on the dense reward with periodic evaluated checkpoints."""
+    torch.set_num_threads(1)
+    env_id = args.env
+    params = EXPERT_HYPERPARAMS[env_id]
+    total = args.total_timesteps or params["n_timesteps"]
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    venv = make_vec_env(env_id, n_envs=params["n_envs"], seed=args.seed)
+    done_steps = [int(r["step"]) for r in read_checkpoints(run_dir)] if (run_dir / CHECKPOINT_CSV).exists() else []
+    if done_steps and args.resume:
+        last = max(done_steps)
+        venv = VecNormalize.load(str(run_dir / f"ckpt_{last}_vecnormalize.pkl"), venv)
+        model = PPO.load(run_dir / f"ckpt_{last}.zip", env=venv, device="cpu")
+        print(f"resuming from step {last}", flush=True)
+    else:
+        if done_steps:
+            raise FileExistsError(f"{run_dir} already holds checkpoints: pass --resume or another --run-dir")
+        venv = VecNormalize(venv, gamma=params.get("gamma", 0.99))
+        model = PPO("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, **_ppo_kwargs(env_id))
+    config_path = run_dir / "config.json"
+    previous = json.loads(config_path.read_text()) if done_steps and config_path.exists() else {}
+    config = dict(
+        env=env_id,
+        seed=args.seed,
+        total_timesteps=total,
+        hyperparams=params,
+        # a resumed run lists every command that trained it, in order
+        commands=[*_training_commands(previous), " ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]])],
+        versions=package_versions(),
+    )
+    config_path.write_text(json.dumps(config, indent=2))
+    steps = checkpoint_schedule(total, args.early_until, args.early_freq, args.freq)
+    callback = CheckpointEvaluator(run_dir, steps, env_id, n_eval_episodes=args.n_eval_episodes)
+    model.learn(total - model.num_timesteps, callback=callback, reset_num_timesteps=False)
+    (run_dir / "FINISHED").write_text(f"{model.num_timesteps}\n")
+
+
+def _training_commands(config: dict[str, Any]) -> list[str]:
+    return list(config.get("commands", [config["command"]] if "command" in config else []))
+
+
+def package_versions() -> dict[str, str]:
+    import gymnasium
+    import mujoco
+    import stable_baselines3
+
+    return dict(
+        python=platform.python_version(),
+        stable_baselines3=stable_baselines3.__version__,
+        gymnasium=gymnasium.__version__,
+        mujoco=mujoco.__version__,
+        torch=torch.__version__,
+        numpy=np.__version__,
+    )
+
+
+def _to_demos(episodes: Sequence[Rollout]) -> Demonstrations:
+    starts = np.concatenate([np.arange(len(e)) == 0 for e in episodes])
+    return Demonstrations(
+        obs=np.concatenate([e.obs for e in episodes]),
+        acts=np.concatenate([e.acts for e in episodes]),
+        episode_starts=starts,
+        rews=np.concatenate([e.rews for e in episodes]),
+    )
+
+
+def _record_pairs(model: PPO, normalizer: VecNormalize | None, env: gym.Env, first_seed: int, n_pairs: int) -> list[Rollout]:
+    """Whole episodes (seeds ``first_seed``, ``first_seed + 1``, ...) until at least ``n_pairs`` pairs are recorded."""
+    episodes: list[Rollout] = []
+    while sum(len(e) for e in episodes) < n_pairs:
+        episodes.append(rollout(model, normalizer, env, first_seed + len(episodes)))
+    return episodes
+
+
+def _episode_summary(episodes: Sequence[Rollout]) -> dict[str, Any]:
+    returns = [e.episode_return for e in episodes]
+    return dict(
+        n_pairs=int(sum(len(e) for e in episodes)),
+        n_episodes=len(episodes),
+        seeds=[e.seed for e in episodes],
+        returns=returns,
+        lengths=[len(e) for e in episodes],
+        mean_return=float(np.mean(returns)),
+        std_return=float(np.std(returns)),
+    )
+
+
+def _copy_policy(run_dir: Path, step: int, out_dir: Path, name: str) -> dict[str, str | None]:
+    model = out_dir / f"{name}_policy.zip"
+    shutil.copyfile(run_dir / f"ckpt_{step}.zip", model)
+    stats_src = run_dir / f"ckpt_{step}_vecnormalize.pkl"
+    stats = None
+    if stats_src.exists():
+        stats = out_dir / f"{name}_vecnormalize.pkl"
+        shutil.copyfile(stats_src, stats)
+    return dict(model=model.name, vecnormalize=stats.name if stats else None)
+
+
+def record(args: argparse.Namespace) -> None:
+    """Write ``demos/<env>/``: imperfect demo(s) from the checkpoint closest to the Demo value, expert demos, manifest."""
+    torch.set_num_threads(1)
+    env_id = args.env
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
+    out_dir = Path(args.out_dir) if args.out_dir else Path("demos") / env_id
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = args.target if args.target is not None else DEMO_RETURNS[env_id]
+    rows = read_checkpoints(run_dir)
+    finished = (run_dir / "FINISHED").exists()
+    candidates = rows[:-1] if finished else rows  # the final policy is the expert, not an intermediate checkpoint
+    chosen = min(candidates, key=lambda r: abs(r["mean_return"] - target))
+    if args.checkpoint_step is not None:
+        chosen = next(r for r in rows if int(r["step"]) == args.checkpoint_step)
+    step = int(chosen["step"])
+    env = gym.make(env_id)
+    model, normalizer = load_policy(run_dir / f"ckpt_{step}.zip", run_dir / f"ckpt_{step}_vecnormalize.pkl", env_id)
+    # the checkpoint's evaluation episodes plus further seeds are candidates; the one closest to the target is kept
+    pool = evaluate(model, normalizer, env, [EVAL_SEED + i for i in range(args.n_candidates)])
+    best = min(pool, key=lambda e: abs(e.episode_return - target))
+    _to_demos([best]).save(out_dir / "imperfect.npz")
+    how = "forced with --checkpoint-step" if args.checkpoint_step is not None else "closest to the Demo value"
+    selection = (
+        f"checkpoint: mean over its {int(chosen['n_episodes'])} evaluation episodes {how}; trajectory: of its episodes "
+        f"with seeds {EVAL_SEED}..{EVAL_SEED + args.n_candidates - 1}, the one with the return closest to the Demo value"
+    )
+    manifest: dict[str, Any] = dict(
+        env=env_id,
+        paper_demo_return=target,
+        training_seed=args.seed,
+        training_commands=_training_commands(json.loads((run_dir / "config.json").read_text())),
+        hyperparams=EXPERT_HYPERPARAMS[env_id],
+        record_command=" ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]]),
+        versions=package_versions(),
+        replay="rollout(model, normalizer, gym.make(env), seed): deterministic policy, obs normalised with the frozen "
+        "VecNormalize statistics, raw obs / clipped actions / dense rewards recorded",
+        imperfect=dict(
+            file="imperfect.npz",
+            checkpoint_step=step,
+            checkpoint_eval_mean_return=chosen["mean_return"],
+            checkpoint_eval_episodes=int(chosen["n_episodes"]),
+            selection=selection,
+            candidate_returns=[e.episode_return for e in pool],
+            relative_error=abs(best.episode_return - target) / abs(target),
+            policy=_copy_policy(run_dir, step, out_dir, "imperfect"),
+            **_episode_summary([best]),
+        ),
+        checkpoints=rows,
+    )
+    if args.n_pairs > 0:
+        many = _record_pairs(model, normalizer, env, MANY_SEED, args.n_pairs)
+        _to_demos(many).save(out_dir / "imperfect_many.npz")
+        manifest["imperfect_many"] = dict(file="imperfect_many.npz", checkpoint_step=step, **_episode_summary(many))
+        if finished:
+            final = int(rows[-1]["step"]) if args.expert_step is None else args.expert_step
+            expert, expert_norm = load_policy(
+                run_dir / f"ckpt_{final}.zip", run_dir / f"ckpt_{final}_vecnormalize.pkl", env_id
+            )
+            experts = _record_pairs(expert, expert_norm, env, EXPERT_SEED, args.n_pairs)
+            _to_demos(experts).save(out_dir / "expert.npz")
+            manifest["expert"] = dict(
+                file="expert.npz",
+                checkpoint_step=final,
+                selection="final checkpoint" if args.expert_step is None else "forced with --expert-step",
+                policy=_copy_policy(run_dir, final, out_dir, "expert"),
+                **_episode_summary(experts),
+            )
+    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    print(
+        f"{out_dir / 'imperfect.npz'}: checkpoint {step}, return {best.episode_return:.2f} (target {target}), "
+        f"{len(best)} pairs; expert: {'yes' if 'expert' in manifest else 'no'}",
+        flush=True,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m sb3_softconstraint.experts", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_train = sub.add_parser("train", help="train a PPO expert on the dense reward")
+    p_train.add_argument("--env", required=True, choices=sorted(EXPERT_HYPERPARAMS))
+    p_train.add_argument("--seed", type=int, default=0)
+    p_train.add_argument("--total-timesteps", type=int, default=None, help="default: the zoo's n_timesteps")
+    p_train.add_argument("--run-dir", default=None, help="default: runs/experts/<env>/seed<seed>")
+    p_train.add_argument("--early-until", type=int, default=100_000)
+    p_train.add_argument("--early-freq", type=int, default=5_000)
+    p_train.add_argument("--freq", type=int, default=25_000)
+    p_train.add_argument("--n-eval-episodes", type=int, default=5)
+    p_train.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --run-dir")
+    p_train.set_defaults(func=train)
+    p_rec = sub.add_parser("record", help="record demonstrations from a trained run")
+    p_rec.add_argument("--env", required=True, choices=sorted(EXPERT_HYPERPARAMS))
+    p_rec.add_argument("--seed", type=int, default=0, help="training seed of the run")
+    p_rec.add_argument("--run-dir", default=None)
+    p_rec.add_argument("--out-dir", default=None, help="default: demos/<env>")
+    p_rec.add_argument("--target", type=float, default=None, help="default: the paper's Demo return")
+    p_rec.add_argument("--checkpoint-step", type=int, default=None, help="force the imperfect checkpoint")
+    p_rec.add_argument("--expert-step", type=int, default=None, help="expert checkpoint (default: the final one)")
+    p_rec.add_argument("--n-candidates", type=int, default=10, help="episodes of the chosen checkpoint to pick from")
+    p_rec.add_argument("--n-pairs", type=int, default=5_000, help="pairs of imperfect_many/expert (0: skip them)")
+    p_rec.set_defaults(func=record)
+    args = parser.parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""The shipped demonstrations under demos/<task>/: they load, match their manifest, and replay exactly."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
+
+DEMOS = Path(__file__).resolve().parents[1] / "demos"
+#: tasks whose demonstrations are shipped; every other task of the paper is listed in NOT_SHIPPED with the reason
+SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0"]
+NOT_SHIPPED = {
+    env_id: "expert not trained yet (issue 3)" for env_id in ["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5"]
+}
+DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file
+TASKS = [
+    pytest.param(env_id, marks=pytest.mark.skip(reason=NOT_SHIPPED[env_id])) if env_id in NOT_SHIPPED else env_id
+    for env_id in DEMO_RETURNS
+]
+
+
+def test_every_task_is_listed() -> None:
+    assert sorted(SHIPPED + list(NOT_SHIPPED)) == sorted(DEMO_RETURNS)
+    assert not set(SHIPPED) & set(NOT_SHIPPED)
+
+
+def _manifest(env_id: str) -> dict[str, Any]:
+    return json.loads((DEMOS / env_id / "manifest.json").read_text())
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+@pytest.mark.parametrize("name", sorted(DEMO_FILES))
+def test_demo_loads_and_matches_manifest(env_id: str, name: str) -> None:
+    env = gym.make(env_id)
+    entry = _manifest(env_id)[name]
+    demos = Demonstrations.load(DEMOS / env_id / entry["file"], env.observation_space, env.action_space)
+    assert demos.n_pairs == entry["n_pairs"] >= DEMO_FILES[name]
+    assert demos.n_episodes == entry["n_episodes"]
+    np.testing.assert_array_equal(demos.episode_lengths(), entry["lengths"])
+    np.testing.assert_allclose(demos.episode_returns(), entry["returns"], rtol=1e-5, atol=1e-3)
+    assert np.all(env.action_space.low <= demos.acts) and np.all(demos.acts <= env.action_space.high)
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_imperfect_demo_is_close_to_paper(env_id: str) -> None:
+    manifest = _manifest(env_id)
+    (imperfect_return,) = manifest["imperfect"]["returns"]
+    assert manifest["paper_demo_return"] == DEMO_RETURNS[env_id]
+    assert abs(imperfect_return - DEMO_RETURNS[env_id]) <= 0.15 * abs(DEMO_RETURNS[env_id])
+    assert manifest["expert"]["mean_return"] > imperfect_return
+    assert manifest["expert"]["checkpoint_step"] > manifest["imperfect"]["checkpoint_step"]
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+@pytest.mark.parametrize("name", ["imperfect", "expert"])
+def test_replaying_shipped_policy_reproduces_demo(env_id: str, name: str) -> None:
+    manifest = _manifest(env_id)
+    entry = manifest[name]
+    stats = entry["policy"]["vecnormalize"]
+    model, normalizer = load_policy(
+        DEMOS / env_id / entry["policy"]["model"], DEMOS / env_id / stats if stats else None, env_id
+    )
+    episode = rollout(model, normalizer, gym.make(env_id), seed=entry["seeds"][0])
+    assert len(episode) == entry["lengths"][0]
+    assert episode.episode_return == pytest.approx(entry["returns"][0], rel=1e-6, abs=1e-6)
+    demos = Demonstrations.load(DEMOS / env_id / entry["file"])
+    np.testing.assert_allclose(episode.obs, demos.obs[: len(episode)], rtol=1e-5, atol=1e-5)
