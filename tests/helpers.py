@@ -6,6 +6,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
+from sb3_contrib import TRPO
 from stable_baselines3.common.logger import configure
 
 from sb3_softconstraint import Demonstrations
@@ -51,3 +52,34 @@ def collect_one_batch(model) -> None:
     _, callback = model._setup_learn(model.n_steps * model.n_envs)
     callback.on_training_start(locals(), globals())
     assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+
+
+#: small settings for comparing one update with sb3-contrib TRPO's
+TRPO_COMPARISON = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
+
+
+def steps_on_the_same_batch(ours, seed: int = 123) -> tuple[th.Tensor, th.Tensor]:
+    """The actor step of ``ours`` and of sb3-contrib TRPO from the same parameters on the very same batch.
+
+    ``ours`` must be built on Pendulum-v1 with :data:`TRPO_COMPARISON`; both CG solvers start from the same
+    random vector.
+    """
+    theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=0, **TRPO_COMPARISON)
+    theirs.policy.load_state_dict(ours.policy.state_dict())
+    collect_one_batch(ours)
+    theirs._setup_learn(ours.n_steps)
+    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
+        setattr(theirs.rollout_buffer, name, getattr(ours.rollout_buffer, name).copy())
+    theirs.rollout_buffer.full = True
+    before = actor_vector(ours).clone()
+    th.manual_seed(seed)
+    theirs.train()
+    th.manual_seed(seed)
+    ours.train()
+    return actor_vector(ours) - before, actor_vector(theirs) - before
+
+
+def assert_same_step(step_ours: th.Tensor, step_theirs: th.Tensor) -> None:
+    assert step_theirs.norm() > 1e-3
+    # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
+    assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()

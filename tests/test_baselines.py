@@ -4,7 +4,17 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import TINY, actor_vector, collect_one_batch, controller_demos, csv_logged, read_progress
+from helpers import (
+    TINY,
+    TRPO_COMPARISON,
+    actor_vector,
+    assert_same_step,
+    collect_one_batch,
+    controller_demos,
+    csv_logged,
+    read_progress,
+    steps_on_the_same_batch,
+)
 from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -33,24 +43,10 @@ def test_mmd_il_ignores_the_reward(pendulum_demos):
 
 
 def test_penalty_without_weight_is_trpo(pendulum_demos):
-    kwargs = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
-    ours = MMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_coef=0.0, bandwidth=1.0, seed=3, **kwargs)
-    theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=3, **kwargs)
-    theirs.policy.load_state_dict(ours.policy.state_dict())
-    collect_one_batch(ours)
-    theirs._setup_learn(256)
-    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
-        setattr(theirs.rollout_buffer, name, getattr(ours.rollout_buffer, name).copy())
-    theirs.rollout_buffer.full = True
-    before = actor_vector(ours).clone()
-    th.manual_seed(11)
-    theirs.train()
-    th.manual_seed(11)
-    ours.train()
-    step_ours, step_theirs = actor_vector(ours) - before, actor_vector(theirs) - before
-    assert step_theirs.norm() > 1e-3
-    # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
-    assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()
+    ours = MMDPenaltyTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_coef=0.0, bandwidth=1.0, seed=3, **TRPO_COMPARISON
+    )
+    assert_same_step(*steps_on_the_same_batch(ours, seed=11))
 
 
 def test_penalty_moves_towards_the_demos_unlike_trpo(pendulum_demos, tmp_path):

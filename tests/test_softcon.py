@@ -7,8 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
-from helpers import TINY, actor_vector, collect_one_batch, controller_demos, csv_logged, read_progress
-from sb3_contrib import TRPO
+from helpers import (
+    TINY,
+    TRPO_COMPARISON,
+    actor_vector,
+    assert_same_step,
+    controller_demos,
+    csv_logged,
+    read_progress,
+    steps_on_the_same_batch,
+)
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
@@ -18,37 +26,14 @@ from sb3_softconstraint import SoftConstraintTRPO
 
 def test_huge_tolerance_gives_trpo_step(pendulum_demos):
     """With a tolerance MMD^2 can never reach, the update is sb3-contrib TRPO's, parameter for parameter."""
-    kwargs = dict(n_steps=256, batch_size=64, n_critic_updates=2, cg_max_steps=10, policy_kwargs=dict(net_arch=[16, 16]))
     ours = SoftConstraintTRPO(
-        "MlpPolicy",
-        "Pendulum-v1",
-        demos=pendulum_demos,
-        tolerance=1e6,
-        tolerance_scale="absolute",
-        bandwidth=1.0,
-        seed=3,
-        **kwargs,
-    )
-    theirs = TRPO("MlpPolicy", "Pendulum-v1", seed=3, **kwargs)
-    theirs.policy.load_state_dict(ours.policy.state_dict())
-    collect_one_batch(ours)
-    theirs._setup_learn(256)
-    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
-        setattr(theirs.rollout_buffer, name, getattr(ours.rollout_buffer, name).copy())
-    theirs.rollout_buffer.full = True
-    before = actor_vector(ours).clone()
-
-    th.manual_seed(123)  # both CG solvers start from the same random vector
-    theirs.train()
-    th.manual_seed(123)
-    ours.train()
-
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=1e6, tolerance_scale="absolute", bandwidth=1.0,
+        seed=3, **TRPO_COMPARISON,
+    )  # fmt: skip
+    step_ours, step_theirs = steps_on_the_same_batch(ours)
     assert ours.logger.name_to_value["train/step_case"] == "trpo"
     assert ours.logger.name_to_value["train/is_line_search_success"] == 1.0
-    step_ours, step_theirs = actor_vector(ours) - before, actor_vector(theirs) - before
-    assert step_theirs.norm() > 1e-3
-    # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
-    assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()
+    assert_same_step(step_ours, step_theirs)
 
 
 def test_zero_tolerance_drives_mmd_down(tmp_path):
