@@ -17,9 +17,8 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint import SoftConstraintTRPO
+from sb3_softconstraint.common.guided import PROJECT_ROOT
 from sb3_softconstraint.envs import SparseReturnLogger, make_sparse_vec_env
-
-DEMO_ROOT = Path(__file__).resolve().parent.parent / "demos"
 
 
 def main() -> None:
@@ -35,7 +34,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    demos = args.demos or DEMO_ROOT / args.env / "imperfect.npz"
+    demos = args.demos or PROJECT_ROOT / "demos" / args.env / "imperfect.npz"
     log_dir = Path(args.log_dir or f"runs/quickstart/{args.env}_{args.seed}")
     env = VecNormalize(make_sparse_vec_env(args.env, n_envs=args.n_envs, seed=args.seed), gamma=0.99)
     model = SoftConstraintTRPO(
