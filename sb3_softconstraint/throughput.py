@@ -1,8 +1,10 @@
 """Throughput of SoftConstraintTRPO against sb3-contrib TRPO with identical settings.
 
 Runs the two alternately (TRPO, ours, TRPO, ours, ...) so that drifts of the machine's speed hit both
-alike, each for the same number of environment steps in a fresh process-local model, and reports env
-steps per second of each (wall time of ``learn()``, rollouts and updates together) and their ratio.
+alike, each for the same number of environment steps in a fresh model, and reports env steps per
+second of each (``learn()``: rollouts and updates together) and their ratio. Speeds are per second of
+this process's CPU time (torch on one thread, envs in-process), which other load on the machine
+barely changes; wall-clock speeds are reported beside them.
 
     python -m sb3_softconstraint.throughput --env Hopper-v5 --steps 20480 --rounds 3 --out results/throughput.json
 """
@@ -46,17 +48,20 @@ def policy_demos(env_id: str, n_pairs: int, seed: int) -> Demonstrations:
     return Demonstrations(**{key: np.array(value) for key, value in records.items()})
 
 
-def timed_run(algo: str, env_id: str, steps: int, seed: int, demos: Demonstrations | None, settings: dict) -> float:
+def timed_run(
+    algo: str, env_id: str, steps: int, seed: int, demos: Demonstrations | None, settings: dict
+) -> tuple[float, float]:
+    """(env steps per CPU second, env steps per wall second) of one ``learn(steps)``."""
     env = VecNormalize(make_vec_env(env_id, n_envs=settings.pop("n_envs"), seed=seed))
     if algo == "trpo":
         model = TRPO("MlpPolicy", env, seed=seed, **settings)
     else:
         model = SoftConstraintTRPO("MlpPolicy", env, demos=demos, seed=seed, **settings)
-    start = time.perf_counter()
+    cpu_start, wall_start = time.process_time(), time.perf_counter()
     model.learn(steps)
-    elapsed = time.perf_counter() - start
+    cpu, wall = time.process_time() - cpu_start, time.perf_counter() - wall_start
     env.close()
-    return model.num_timesteps / elapsed
+    return model.num_timesteps / cpu, model.num_timesteps / wall
 
 
 def main() -> None:
@@ -86,14 +91,16 @@ def main() -> None:
         policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh),
     )
     results: dict[str, list[float]] = {"trpo": [], "softcon": []}
+    wall_results: dict[str, list[float]] = {"trpo": [], "softcon": []}
     for round_ in range(args.rounds):
         for algo in ("trpo", "softcon"):
-            fps = timed_run(algo, args.env, args.steps, seed=round_, demos=demos, settings=dict(settings))
+            fps, wall_fps = timed_run(algo, args.env, args.steps, seed=round_, demos=demos, settings=dict(settings))
             results[algo].append(fps)
-            print(f"round {round_} {algo:8s} {fps:8.1f} env steps/s", flush=True)
+            wall_results[algo].append(wall_fps)
+            print(f"round {round_} {algo:8s} {fps:8.1f} env steps per CPU s ({wall_fps:.1f} per wall s)", flush=True)
     medians = {algo: float(np.median(values)) for algo, values in results.items()}
     ratio = medians["softcon"] / medians["trpo"]
-    print(f"median TRPO {medians['trpo']:.1f}, SoftConstraintTRPO {medians['softcon']:.1f} steps/s: ratio {ratio:.3f}")
+    print(f"median TRPO {medians['trpo']:.1f}, SoftConstraintTRPO {medians['softcon']:.1f} steps/CPU s: ratio {ratio:.3f}")
     if args.out:
         report = {
             "env": args.env,
@@ -102,8 +109,9 @@ def main() -> None:
             "settings": {**settings, "policy_kwargs": str(NETWORKS[args.net])},
             "demo_pairs": len(demos),
             "torch_threads": args.threads,
-            "steps_per_second": results,
-            "median_steps_per_second": medians,
+            "steps_per_cpu_second": results,
+            "steps_per_wall_second": wall_results,
+            "median_steps_per_cpu_second": medians,
             "ratio_softcon_over_trpo": ratio,
             "versions": {
                 "python": platform.python_version(),
