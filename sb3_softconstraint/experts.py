@@ -42,6 +42,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.envs.sparse import SPARSE_SETTINGS, make_sparse_env
 
 __all__ = [
     "DEMO_RETURNS",
@@ -64,13 +65,12 @@ DEMO_RETURNS: dict[str, float] = {
     "Ant-v5": 1942.05,
 }
 
-_ZOO_MUJOCO_POLICY = (
-    "dict(log_std_init=-2, ortho_init=False, activation_fn=nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256]))"
+_ZOO_MUJOCO_POLICY = dict(
+    log_std_init=-2, ortho_init=False, activation_fn=torch.nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256])
 )
 
 #: PPO hyperparameters, copied from rl-zoo3 2.9.2's ``hyperparams/ppo.yml``; v5 ids are not in it, so the entry of
-#: the closest id is used (named in ``zoo_entry``). ``policy_kwargs`` is kept as the zoo's string (evaluated with
-#: ``nn = torch.nn``) so the manifest shows exactly what was used.
+#: the closest id is used (named in ``zoo_entry``).
 EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "InvertedDoublePendulum-v5": dict(
         zoo_entry="InvertedDoublePendulum-v2",
@@ -102,7 +102,7 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         max_grad_norm=5,
         vf_coef=0.19,
         use_sde=True,
-        policy_kwargs="dict(log_std_init=-3.29, ortho_init=False)",
+        policy_kwargs=dict(log_std_init=-3.29, ortho_init=False),
     ),
     "Hopper-v5": dict(
         zoo_entry="Hopper-v4",
@@ -155,20 +155,36 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "Ant-v5": dict(zoo_entry="Ant-v4", n_envs=1, n_timesteps=1_000_000),
 }
 
+#: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
+#: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
+MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
+
 #: Episode seeds: checkpoint evaluation / imperfect candidates use EVAL_SEED + i, the many-pairs sets their own range
 EVAL_SEED = 10_000
 MANY_SEED = 20_000
 EXPERT_SEED = 30_000
 CHECKPOINT_CSV = "checkpoints.csv"
-_CSV_FIELDS = ["step", "mean_return", "std_return", "min_return", "max_return", "mean_length", "n_episodes", "wall_s"]
+_CSV_FIELDS = [
+    "step",
+    "mean_return",
+    "std_return",
+    "min_return",
+    "max_return",
+    "mean_length",
+    "n_episodes",
+    "wall_s",
+    "mean_sparse_return",
+]
 
 
-def _ppo_kwargs(env_id: str) -> dict[str, Any]:
-    """Constructor keyword arguments of PPO for ``env_id`` (the zoo entry without the zoo-only keys)."""
-    kwargs = {k: v for k, v in EXPERT_HYPERPARAMS[env_id].items() if k not in ("zoo_entry", "n_envs", "n_timesteps")}
-    if "policy_kwargs" in kwargs:
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"nn": torch.nn, "dict": dict})  # the zoo's own syntax
-    return kwargs
+def _ppo_kwargs(params: dict[str, Any]) -> dict[str, Any]:
+    """Constructor keyword arguments of PPO from a zoo entry (without the zoo-only keys)."""
+    return {k: v for k, v in params.items() if k not in ("zoo_entry", "n_envs", "n_timesteps")}
+
+
+def _to_json(obj: Any) -> str:
+    """JSON text of ``obj``; classes in hyperparameters (``activation_fn``) are written as their qualified name."""
+    return json.dumps(obj, indent=2, default=lambda o: f"{o.__module__}.{o.__qualname__}" if isinstance(o, type) else str(o))
 
 
 def checkpoint_schedule(total_timesteps: int, early_until: int, early_freq: int, freq: int) -> list[int]:
@@ -188,12 +204,17 @@ def checkpoint_schedule(total_timesteps: int, early_until: int, early_freq: int,
 
 @dataclasses.dataclass
 class Rollout:
-    """One episode of a deterministic policy: raw observations, executed actions and dense rewards."""
+    """One episode of a deterministic policy: raw observations, executed actions, dense (and sparse) rewards."""
 
     obs: np.ndarray
     acts: np.ndarray
     rews: np.ndarray
     seed: int
+    sparse_rews: np.ndarray | None = None
+
+    @property
+    def sparse_return(self) -> float | None:
+        return None if self.sparse_rews is None else float(self.sparse_rews.sum())
 
     @property
     def episode_return(self) -> float:
@@ -208,22 +229,30 @@ def rollout(model: PPO, obs_normalizer: VecNormalize | None, env: gym.Env, seed:
 
     :param model: the policy
     :param obs_normalizer: VecNormalize whose (frozen) statistics normalise observations for the policy, or None
-    :param env: a plain Gymnasium env (not vectorised, not normalised), so that recorded observations are raw
+    :param env: a Gymnasium env (not vectorised, not normalised), so that recorded observations are raw; a
+        :class:`~sb3_softconstraint.envs.SparseReward` env gives the same episode, with its sparse rewards recorded too
     :param seed: seed of ``env.reset``; the same seed reproduces the episode
     :return: the recorded episode
     """
     obs, _ = env.reset(seed=seed)
-    observations, actions, rewards = [], [], []
+    observations, actions, rewards, sparse_rewards = [], [], [], []
     done = False
     while not done:
         policy_obs = obs_normalizer.normalize_obs(obs) if obs_normalizer is not None else obs
         action, _ = model.predict(policy_obs, deterministic=True)  # predict() clips Box actions to the bounds
         observations.append(np.array(obs))
         actions.append(np.array(action))
-        obs, reward, terminated, truncated, _ = env.step(action)
-        rewards.append(float(reward))
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(float(info.get("dense_reward", reward)))
+        sparse_rewards.append(info.get("sparse_reward"))
         done = terminated or truncated
-    return Rollout(np.stack(observations), np.stack(actions), np.asarray(rewards, dtype=np.float64), seed)
+    sparse = None if sparse_rewards[0] is None else np.asarray(sparse_rewards, dtype=np.float64)
+    return Rollout(np.stack(observations), np.stack(actions), np.asarray(rewards, dtype=np.float64), seed, sparse)
+
+
+def _make_eval_env(env_id: str) -> gym.Env:
+    """The task with its sparse reward recorded beside the dense one when it has a sparse setting."""
+    return make_sparse_env(env_id) if env_id in SPARSE_SETTINGS else gym.make(env_id)
 
 
 def evaluate(model: PPO, obs_normalizer: VecNormalize | None, env: gym.Env, seeds: Sequence[int]) -> list[Rollout]:
@@ -266,7 +295,7 @@ class CheckpointEvaluator(BaseCallback):
         self.save_dir = Path(save_dir)
         self.pending = sorted(steps)
         self.n_eval_episodes = n_eval_episodes
-        self.eval_env = gym.make(env_id)
+        self.eval_env = _make_eval_env(env_id)
         self.start_time = time.time()
 
     def _on_training_start(self) -> None:
@@ -298,11 +327,18 @@ class CheckpointEvaluator(BaseCallback):
             mean_length=float(np.mean([len(e) for e in episodes])),
             n_episodes=len(episodes),
             wall_s=round(time.time() - self.start_time, 1),
+            mean_sparse_return=float(np.mean([e.sparse_return for e in episodes]))
+            if episodes[0].sparse_rews is not None
+            else "",
         )
         csv_path = self.save_dir / CHECKPOINT_CSV
         new_file = not csv_path.exists()
+        fields = _CSV_FIELDS
+        if not new_file:  # a resumed run keeps the columns it started with
+            with open(csv_path) as file:
+                fields = next(csv.reader(file))
         with open(csv_path, "a", newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=_CSV_FIELDS)
+            writer = csv.DictWriter(file, fieldnames=fields, extrasaction="ignore")
             if new_file:
                 writer.writeheader()
             writer.writerow(row)
@@ -314,7 +350,7 @@ class CheckpointEvaluator(BaseCallback):
 def read_checkpoints(run_dir: Path) -> list[dict[str, float]]:
     """Rows of ``checkpoints.csv`` (one per evaluated checkpoint, last row per step wins after a resume)."""
     with open(run_dir / CHECKPOINT_CSV) as file:
-        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items()} for r in csv.DictReader(file)}
+        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(file)}
     return [rows[s] for s in sorted(rows)]
 
 
@@ -326,7 +362,7 @@ def train(args: argparse.Namespace) -> None:
     """Train (or resume) a PPO expert on the dense reward with periodic evaluated checkpoints."""
     torch.set_num_threads(1)
     env_id = args.env
-    params = EXPERT_HYPERPARAMS[env_id]
+    params = MUJOCO_DEFAULTS if args.hyperparams == "mujoco-defaults" else EXPERT_HYPERPARAMS[env_id]
     total = args.total_timesteps or params["n_timesteps"]
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -341,7 +377,7 @@ def train(args: argparse.Namespace) -> None:
         if done_steps:
             raise FileExistsError(f"{run_dir} already holds checkpoints: pass --resume or another --run-dir")
         venv = VecNormalize(venv, gamma=params.get("gamma", 0.99))
-        model = PPO("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, **_ppo_kwargs(env_id))
+        model = PPO("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, **_ppo_kwargs(params))
     config_path = run_dir / "config.json"
     previous = json.loads(config_path.read_text()) if done_steps and config_path.exists() else {}
     config = dict(
@@ -353,7 +389,7 @@ def train(args: argparse.Namespace) -> None:
         commands=[*_training_commands(previous), " ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]])],
         versions=package_versions(),
     )
-    config_path.write_text(json.dumps(config, indent=2))
+    config_path.write_text(_to_json(config))
     steps = checkpoint_schedule(total, args.early_until, args.early_freq, args.freq)
     callback = CheckpointEvaluator(run_dir, steps, env_id, n_eval_episodes=args.n_eval_episodes)
     model.learn(total - model.num_timesteps, callback=callback, reset_num_timesteps=False)
@@ -399,7 +435,9 @@ def _record_pairs(model: PPO, normalizer: VecNormalize | None, env: gym.Env, fir
 
 def _episode_summary(episodes: Sequence[Rollout]) -> dict[str, Any]:
     returns = [e.episode_return for e in episodes]
+    sparse = {} if episodes[0].sparse_rews is None else dict(sparse_returns=[e.sparse_return for e in episodes])
     return dict(
+        **sparse,
         n_pairs=int(sum(len(e) for e in episodes)),
         n_episodes=len(episodes),
         seeds=[e.seed for e in episodes],
@@ -430,19 +468,25 @@ def record(args: argparse.Namespace) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     target = args.target if args.target is not None else DEMO_RETURNS[env_id]
     rows = read_checkpoints(run_dir)
+    config = json.loads((run_dir / "config.json").read_text())
     finished = (run_dir / "FINISHED").exists()
     candidates = rows[:-1] if finished else rows  # the final policy is the expert, not an intermediate checkpoint
+    candidates = [r for r in candidates if r["step"] >= args.min_step]
+    if not candidates and args.checkpoint_step is None:
+        raise ValueError(f"{run_dir} has no intermediate checkpoint at >= {args.min_step} steps to record from")
     chosen = min(candidates, key=lambda r: abs(r["mean_return"] - target))
     if args.checkpoint_step is not None:
         chosen = next(r for r in rows if int(r["step"]) == args.checkpoint_step)
     step = int(chosen["step"])
-    env = gym.make(env_id)
+    env = _make_eval_env(env_id)
     model, normalizer = load_policy(run_dir / f"ckpt_{step}.zip", run_dir / f"ckpt_{step}_vecnormalize.pkl", env_id)
     # the checkpoint's evaluation episodes plus further seeds are candidates; the one closest to the target is kept
     pool = evaluate(model, normalizer, env, [EVAL_SEED + i for i in range(args.n_candidates)])
     best = min(pool, key=lambda e: abs(e.episode_return - target))
     _to_demos([best]).save(out_dir / "imperfect.npz")
     how = "forced with --checkpoint-step" if args.checkpoint_step is not None else "closest to the Demo value"
+    if args.min_step and args.checkpoint_step is None:
+        how += f" among those at >= {args.min_step} steps"
     selection = (
         f"checkpoint: mean over its {int(chosen['n_episodes'])} evaluation episodes {how}; trajectory: of its episodes "
         f"with seeds {EVAL_SEED}..{EVAL_SEED + args.n_candidates - 1}, the one with the return closest to the Demo value"
@@ -451,11 +495,11 @@ def record(args: argparse.Namespace) -> None:
         env=env_id,
         paper_demo_return=target,
         training_seed=args.seed,
-        training_commands=_training_commands(json.loads((run_dir / "config.json").read_text())),
-        hyperparams=EXPERT_HYPERPARAMS[env_id],
+        training_commands=_training_commands(config),
+        hyperparams=config["hyperparams"],
         record_command=" ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]]),
         versions=package_versions(),
-        replay="rollout(model, normalizer, gym.make(env), seed): deterministic policy, obs normalised with the frozen "
+        replay="rollout(model, normalizer, make_sparse_env(env), seed): deterministic policy, obs normalised with the frozen "
         "VecNormalize statistics, raw obs / clipped actions / dense rewards recorded",
         imperfect=dict(
             file="imperfect.npz",
@@ -488,7 +532,7 @@ def record(args: argparse.Namespace) -> None:
                 policy=_copy_policy(run_dir, final, out_dir, "expert"),
                 **_episode_summary(experts),
             )
-    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    (out_dir / "manifest.json").write_text(_to_json(manifest) + "\n")
     print(
         f"{out_dir / 'imperfect.npz'}: checkpoint {step}, return {best.episode_return:.2f} (target {target}), "
         f"{len(best)} pairs; expert: {'yes' if 'expert' in manifest else 'no'}",
@@ -508,6 +552,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_train.add_argument("--early-freq", type=int, default=5_000)
     p_train.add_argument("--freq", type=int, default=25_000)
     p_train.add_argument("--n-eval-episodes", type=int, default=5)
+    p_train.add_argument("--hyperparams", choices=["tuned", "mujoco-defaults"], default="tuned", help="zoo entry to use")
     p_train.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --run-dir")
     p_train.set_defaults(func=train)
     p_rec = sub.add_parser("record", help="record demonstrations from a trained run")
@@ -516,6 +561,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_rec.add_argument("--run-dir", default=None)
     p_rec.add_argument("--out-dir", default=None, help="default: demos/<env>")
     p_rec.add_argument("--target", type=float, default=None, help="default: the paper's Demo return")
+    p_rec.add_argument("--min-step", type=int, default=0, help="only consider checkpoints from this step on")
     p_rec.add_argument("--checkpoint-step", type=int, default=None, help="force the imperfect checkpoint")
     p_rec.add_argument("--expert-step", type=int, default=None, help="expert checkpoint (default: the final one)")
     p_rec.add_argument("--n-candidates", type=int, default=10, help="episodes of the chosen checkpoint to pick from")

@@ -7,13 +7,16 @@ record_video) and the Optuna ``HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``
 this project's ``hyperparams/<algo>.yml``.
 """
 
+import functools
 import sys
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import optuna
 from rl_zoo3 import hyperparams_opt, utils
+from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import convert_onpolicy_params, sample_trpo_params
 from stable_baselines3.common.base_class import BaseAlgorithm
 
@@ -92,12 +95,61 @@ def make_sampler(name: str) -> Callable[..., dict[str, Any]]:
     return sample
 
 
+def surviving_trial_errors(objective: Callable[[Any, optuna.Trial], float]) -> Callable[[Any, optuna.Trial], float]:
+    """``ExperimentManager.objective`` that prunes a trial on any error instead of ending the whole sweep.
+
+    rl-zoo3 prunes only an ``AssertionError`` / ``ValueError`` raised inside ``learn()``; an error while building
+    the model (e.g. a sampled combination the constructor rejects) or any other error in ``learn()`` propagates
+    out of ``study.optimize`` and stops every remaining trial of that worker. Here such a trial is pruned, like
+    rl-zoo3's own NaN trials, with its error kept in the trial's ``error`` user attribute.
+    """
+
+    @functools.wraps(objective)
+    def objective_or_prune(self: Any, trial: optuna.Trial) -> float:
+        try:
+            return objective(self, trial)
+        except optuna.TrialPruned:
+            raise
+        except Exception as error:
+            traceback.print_exc()
+            trial.set_user_attr("error", f"{type(error).__name__}: {error}")
+            raise optuna.TrialPruned(f"trial {trial.number} failed: {error!r}") from error
+
+    objective_or_prune.survives_trial_errors = True  # type: ignore[attr-defined]
+    return objective_or_prune
+
+
+def loading_trial_zero(read: Callable[[Any], tuple[dict, dict]]) -> Callable[[Any], tuple[dict, dict]]:
+    """``ExperimentManager.read_hyperparameters`` that honours ``--trial-id 0``.
+
+    rl-zoo3 loads a trial's parameters under ``if self.trial_id:``, so the study's first trial (number 0) is
+    silently ignored and the yml's values are trained instead. Here trial 0 is loaded with the same precedence
+    (yml < trial < ``-params``).
+    """
+
+    @functools.wraps(read)
+    def read_hyperparameters(self: Any) -> tuple[dict, dict]:
+        if self.trial_id == 0 and self.storage and self.study_name:
+            print("Loading trial 0 from the Optuna study...")
+            trial_params = self.load_trial(self.storage, self.study_name, 0)
+            self.custom_hyperparams = {**trial_params, **(self.custom_hyperparams or {})}
+        return read(self)
+
+    read_hyperparameters.loads_trial_zero = True  # type: ignore[attr-defined]
+    return read_hyperparameters
+
+
 def register() -> None:
-    """Insert our algorithms into rl-zoo3's registries (idempotent)."""
+    """Insert our algorithms into rl-zoo3's registries; keep a failing Optuna trial from ending the sweep and make
+    ``--trial-id 0`` load trial 0 (idempotent)."""
     utils.ALGOS.update(ALGORITHMS)
     for name in ALGORITHMS:
         hyperparams_opt.HYPERPARAMS_SAMPLER[name] = make_sampler(name)
         hyperparams_opt.HYPERPARAMS_CONVERTER[name] = convert_params
+    if not getattr(ExperimentManager.objective, "survives_trial_errors", False):
+        ExperimentManager.objective = surviving_trial_errors(ExperimentManager.objective)  # type: ignore[method-assign]
+    if not getattr(ExperimentManager.read_hyperparameters, "loads_trial_zero", False):
+        ExperimentManager.read_hyperparameters = loading_trial_zero(ExperimentManager.read_hyperparameters)  # type: ignore[method-assign]
 
 
 def default_conf_file(argv: list[str]) -> list[str]:

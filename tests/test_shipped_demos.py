@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.envs import make_sparse_env
 from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
@@ -67,8 +68,9 @@ def test_replaying_shipped_policy_reproduces_demo(env_id: str, name: str) -> Non
     model, normalizer = load_policy(
         DEMOS / env_id / entry["policy"]["model"], DEMOS / env_id / stats if stats else None, env_id
     )
-    episode = rollout(model, normalizer, gym.make(env_id), seed=entry["seeds"][0])
+    episode = rollout(model, normalizer, make_sparse_env(env_id), seed=entry["seeds"][0])
     assert len(episode) == entry["lengths"][0]
     assert episode.episode_return == pytest.approx(entry["returns"][0], rel=1e-6, abs=1e-6)
+    assert episode.sparse_return == entry["sparse_returns"][0]
     demos = Demonstrations.load(DEMOS / env_id / entry["file"])
     np.testing.assert_allclose(episode.obs, demos.obs[: len(episode)], rtol=1e-5, atol=1e-5)

@@ -32,7 +32,7 @@ from sb3_softconstraint.envs.sparse import (
     make_sparse_env,
     make_sparse_vec_env,
 )
-from sb3_softconstraint.experts import EXPERT_HYPERPARAMS, _ppo_kwargs, package_versions
+from sb3_softconstraint.experts import EXPERT_HYPERPARAMS, _ppo_kwargs, _to_json, package_versions
 
 __all__ = ["episode_returns", "main"]
 
@@ -86,7 +86,7 @@ def calibrate(env_id: str, n_random: int, ppo_timesteps: int, n_eval: int, seed:
     if ppo_timesteps > 0:
         params = EXPERT_HYPERPARAMS[env_id]
         venv = VecNormalize(make_sparse_vec_env(env_id, n_envs=params["n_envs"], seed=seed), gamma=params.get("gamma", 0.99))
-        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", **_ppo_kwargs(env_id))
+        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", **_ppo_kwargs(params))
         start = time.time()
         model.learn(ppo_timesteps)
         venv.training = False
@@ -120,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = Path(args.out)
     results = json.loads(out.read_text()) if out.exists() else {}
     results[args.env] = entry
-    out.write_text(json.dumps(results, indent=2) + "\n")
+    out.write_text(_to_json(results) + "\n")
     summary = {k: v for k, v in entry["random_policy"].items() if k not in ("dense", "sparse")}
     print(f"{args.env}: random {summary}", flush=True)
     if "ppo_sparse" in entry:
