@@ -134,7 +134,7 @@ def optimize_args(algo: str, log_folder: Path, storage: str, seed: int, n_trials
     ]  # fmt: skip
 
 
-def check_model_has_trial_params(model, trial: optuna.trial.FrozenTrial) -> None:
+def check_model_has_trial_params(model: Any, trial: optuna.trial.FrozenTrial) -> None:
     """The trial's sampled values, through our converter, are the model's constructor arguments."""
     assert model.tolerance == trial.params["tolerance"]
     assert model.tolerance_growth == trial.params["tolerance_growth"]
