@@ -131,7 +131,10 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
     for env in args.envs:
         for seed in args.seeds:
             if args.preset == "table1":
-                specs += [RunSpec(algo, env, seed, args.budget) for algo in args.algos]
+                overrides = dict(item.split(":", 1) for item in args.params)
+                variant = ",".join(f"{key}={value}" for key, value in overrides.items()) or "default"
+                parsed = {key: _literal(value) for key, value in overrides.items()}
+                specs += [RunSpec(algo, env, seed, args.budget, variant, parsed) for algo in args.algos]
             elif args.preset == "tolerance":
                 # Paper Sec. 5.4: fixed tolerance (no annealing), on the paper's raw MMD^2 scale.
                 for d0 in (1.0, 0.1, 1e-3, 1e-6):
@@ -147,6 +150,16 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
                     for algo in ("softcon", "pretrain", "pofd"):  # the methods of paper Fig. 3
                         specs.append(RunSpec(algo, env, seed, args.budget, f"{args.preset}={value:g}", {"demos": str(demos)}))
     return specs
+
+
+def _literal(text: str) -> Any:
+    """A ``--params`` value: a Python literal when it parses as one, else the string itself."""
+    import ast
+
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
 
 
 # ---------------------------------------------------------------------------- running
@@ -377,6 +390,9 @@ def main(argv: list[str] | None = None) -> None:
     run_parser.add_argument("--envs", nargs="+", default=["InvertedDoublePendulum-v5", "Hopper-v5"])
     run_parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     run_parser.add_argument("--budget", type=int, default=500_000, help="environment steps per run")
+    run_parser.add_argument(
+        "--params", nargs="*", default=[], help="hyperparameter overrides key:value for every run (a variant of its own)"
+    )
     run_parser.add_argument("--workers", type=int, default=2, help="training processes at a time (one core each)")
     run_parser.add_argument("--eval-freq", type=int, default=0, help="zoo evaluation period (default: budget / 20)")
     run_parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per periodic evaluation")
