@@ -1,0 +1,92 @@
+"""The benchmark harness: run specifications, resumability and the report (on synthetic finished runs)."""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from sb3_softconstraint import benchmark
+from sb3_softconstraint.benchmark import PAPER_TABLE1, RunSpec, build_specs, execute, report, zoo_run_folder
+
+
+def spec_args(tmp_path, **overrides) -> argparse.Namespace:
+    defaults = dict(
+        preset="table1", algos=benchmark.TABLE1_ALGOS, envs=["InvertedDoublePendulum-v5"], seeds=[0, 1], budget=1000,
+        params=[], out=str(tmp_path),
+    )  # fmt: skip
+    return argparse.Namespace(**{**defaults, **overrides})
+
+
+def test_table1_specs_cover_every_method_seed_and_task(tmp_path):
+    specs = build_specs(spec_args(tmp_path, envs=["InvertedDoublePendulum-v5", "Hopper-v5"]))
+    assert len(specs) == 7 * 2 * 2 and len({spec.run_id for spec in specs}) == len(specs)
+    assert {spec.algo for spec in specs} == set(PAPER_TABLE1)
+    overridden = build_specs(spec_args(tmp_path, algos=["softcon"], params=["tolerance:0.5", "tolerance_scale:initial"]))
+    assert overridden[0].params == {"tolerance": 0.5, "tolerance_scale": "initial"}
+    assert overridden[0].variant == "tolerance=0.5,tolerance_scale=initial"
+
+
+def test_ablation_presets_follow_the_paper(tmp_path):
+    tolerance = build_specs(spec_args(tmp_path, preset="tolerance", seeds=[0]))
+    assert [spec.params["tolerance"] for spec in tolerance] == [1.0, 0.1, 1e-3, 1e-6]
+    assert all(spec.params["tolerance_growth"] == 0.0 and spec.algo == "softcon" for spec in tolerance)
+    annealing = build_specs(spec_args(tmp_path, preset="annealing", seeds=[0]))
+    assert [spec.params["tolerance_growth"] for spec in annealing] == [0.0, 2e-3, 1e-3, 1e-6]
+    amount = build_specs(spec_args(tmp_path, preset="amount", seeds=[0]))
+    sizes = {spec.variant for spec in amount}
+    assert sizes == {f"amount={n}" for n in (50, 100, 500, 1000, 2000, 5000)}
+    assert {spec.algo for spec in amount} == {"softcon", "pretrain", "pofd"}
+    from sb3_softconstraint import Demonstrations
+
+    smallest = next(spec for spec in amount if spec.variant == "amount=50")
+    assert len(Demonstrations.load(smallest.params["demos"])) == 50
+
+
+def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, monkeypatch):
+    spec = RunSpec("softcon", "InvertedDoublePendulum-v5", 0, 1000)
+    folder = tmp_path / "runs" / spec.run_id
+    folder.mkdir(parents=True)
+    (folder / "final_eval.json").write_text(json.dumps({"final_mean": 1.0}))
+    monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("a finished run was started again"))
+    assert execute(spec, tmp_path, 500, 1, 1) == {"final_mean": 1.0}
+
+    interrupted = RunSpec("ppo", "InvertedDoublePendulum-v5", 0, 1000)
+    stale = tmp_path / "runs" / interrupted.run_id / "stale.txt"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("left by a killed run")
+    calls = []
+
+    class Done:
+        returncode = 1
+
+    monkeypatch.setattr(benchmark.subprocess, "run", lambda command, **kwargs: calls.append(command) or Done())
+    with pytest.raises(RuntimeError, match="failed"):
+        execute(interrupted, tmp_path, 500, 1, 1)
+    assert not stale.exists() and calls and "--algo" in calls[0] and "ppo" in calls[0]
+
+
+def test_report_puts_the_paper_beside_ours(tmp_path):
+    rng = np.random.default_rng(0)
+    for algo in ("softcon", "ppo"):
+        for seed in (0, 1, 2):
+            spec = RunSpec(algo, "InvertedDoublePendulum-v5", seed, 1000)
+            folder = tmp_path / "runs" / spec.run_id
+            run_folder = zoo_run_folder(folder, spec)
+            run_folder.mkdir(parents=True)
+            final = 1000.0 * (2 if algo == "softcon" else 1) + seed
+            record = {**spec.__dict__, "run_id": spec.run_id, "final_mean": final, "final_std": 1.0,
+                      "final_episodes": 50, "steps_per_s": 100.0, "train_wall_s": 10.0}  # fmt: skip
+            (folder / "final_eval.json").write_text(json.dumps(record))
+            np.savez(run_folder / "evaluations.npz", timesteps=np.array([500, 1000]), results=rng.normal(size=(2, 3)))
+    report(argparse.Namespace(out=str(tmp_path)))
+    table = (tmp_path / "table.md").read_text()
+    assert "9331.40 +- 5.95" in table and "302.77 +- 37.09" in table  # the paper's Table 1 numbers
+    assert f"{np.mean([2000, 2001, 2002]):.2f} +- {np.std([2000, 2001, 2002]):.2f}" in table
+    rows = (tmp_path / "runs.csv").read_text().splitlines()
+    assert len(rows) == 1 + 6
+    iqm = json.loads((tmp_path / "iqm.json").read_text())["methods"]
+    assert iqm["softcon"]["iqm"] > iqm["ppo"]["iqm"]
+    low, high = iqm["softcon"]["ci95"]
+    assert low <= iqm["softcon"]["iqm"] <= high
+    assert (tmp_path / "curves_InvertedDoublePendulum-v5.png").stat().st_size > 1000
