@@ -13,10 +13,16 @@ Two sub-commands::
     # pick the checkpoint closest to the paper's Demo value and write demos/<env>/
     python -m sb3_softconstraint.experts record --env InvertedDoublePendulum-v5 --seed 0
 
-Evaluation and recording share :func:`rollout`: a plain (un-vectorised) Gymnasium env reset with an explicit seed,
-a deterministic policy fed observations normalised with the checkpoint's frozen VecNormalize statistics, and the raw
-observations / executed (clipped) actions / dense rewards stored. A trajectory is therefore reproduced exactly by
-replaying its policy with its seed, which is what the manifest records.
+``train --resume`` continues a run from its last checkpoint (also to mark an interrupted run finished at it);
+``train --hyperparams mujoco-defaults`` uses rl-zoo3's MuJoCo defaults instead of the tuned entry. ``record``
+can force the checkpoints (``--checkpoint-step``, ``--expert-step``, ``--min-step``) and take the expert from
+another run (``--expert-run-dir``); the manifest says which rule chose each file.
+
+Evaluation and recording share :func:`rollout`: an un-vectorised env (the task wrapped in
+:class:`~sb3_softconstraint.envs.SparseReward`, so the sparse return is recorded beside the dense one; the dynamics
+are the task's) reset with an explicit seed, a deterministic policy fed observations normalised with the checkpoint's
+frozen VecNormalize statistics, and the raw observations / executed (clipped) actions / dense rewards stored. A
+trajectory is therefore reproduced exactly by replaying its policy with its seed, which is what the manifest records.
 """
 
 from __future__ import annotations
@@ -47,10 +53,13 @@ from sb3_softconstraint.envs.sparse import SPARSE_SETTINGS, make_sparse_env
 __all__ = [
     "DEMO_RETURNS",
     "EXPERT_HYPERPARAMS",
+    "MUJOCO_DEFAULTS",
     "CheckpointEvaluator",
     "Rollout",
     "checkpoint_schedule",
+    "evaluate",
     "load_policy",
+    "read_checkpoints",
     "rollout",
     "main",
 ]
@@ -518,18 +527,23 @@ def record(args: argparse.Namespace) -> None:
         many = _record_pairs(model, normalizer, env, MANY_SEED, args.n_pairs)
         _to_demos(many).save(out_dir / "imperfect_many.npz")
         manifest["imperfect_many"] = dict(file="imperfect_many.npz", checkpoint_step=step, **_episode_summary(many))
-        if finished:
-            final = int(rows[-1]["step"]) if args.expert_step is None else args.expert_step
+        expert_dir = Path(args.expert_run_dir) if args.expert_run_dir else run_dir
+        if (expert_dir / "FINISHED").exists():
+            expert_rows = read_checkpoints(expert_dir) if expert_dir != run_dir else rows
+            final = int(expert_rows[-1]["step"]) if args.expert_step is None else args.expert_step
             expert, expert_norm = load_policy(
-                run_dir / f"ckpt_{final}.zip", run_dir / f"ckpt_{final}_vecnormalize.pkl", env_id
+                expert_dir / f"ckpt_{final}.zip", expert_dir / f"ckpt_{final}_vecnormalize.pkl", env_id
             )
             experts = _record_pairs(expert, expert_norm, env, EXPERT_SEED, args.n_pairs)
             _to_demos(experts).save(out_dir / "expert.npz")
+            if expert_dir != run_dir:
+                manifest["expert_training_commands"] = _training_commands(json.loads((expert_dir / "config.json").read_text()))
+                manifest["expert_checkpoints"] = expert_rows
             manifest["expert"] = dict(
                 file="expert.npz",
                 checkpoint_step=final,
                 selection="final checkpoint" if args.expert_step is None else "forced with --expert-step",
-                policy=_copy_policy(run_dir, final, out_dir, "expert"),
+                policy=_copy_policy(expert_dir, final, out_dir, "expert"),
                 **_episode_summary(experts),
             )
     (out_dir / "manifest.json").write_text(_to_json(manifest) + "\n")
@@ -563,6 +577,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_rec.add_argument("--target", type=float, default=None, help="default: the paper's Demo return")
     p_rec.add_argument("--min-step", type=int, default=0, help="only consider checkpoints from this step on")
     p_rec.add_argument("--checkpoint-step", type=int, default=None, help="force the imperfect checkpoint")
+    p_rec.add_argument("--expert-run-dir", default=None, help="run of the expert (default: --run-dir)")
     p_rec.add_argument("--expert-step", type=int, default=None, help="expert checkpoint (default: the final one)")
     p_rec.add_argument("--n-candidates", type=int, default=10, help="episodes of the chosen checkpoint to pick from")
     p_rec.add_argument("--n-pairs", type=int, default=5_000, help="pairs of imperfect_many/expert (0: skip them)")
