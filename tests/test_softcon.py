@@ -4,6 +4,7 @@ import json
 import zipfile
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -222,3 +223,18 @@ def test_bad_demos_raise_clear_errors(pendulum_demos, cartpole_demos, tmp_path):
     # No demos at all: learn() names the fix.
     with pytest.raises(ValueError, match="demos="):
         SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", **TINY).learn(128)
+
+
+def test_batches_without_reward_take_the_recovery_step(pendulum_demos, tmp_path):
+    """Zero reward everywhere, episodes truncated inside the batch (SB3 adds gamma V(s_T) to those rewards):
+    every batch counts as rewardless, and its step is the recovery step."""
+    env = make_vec_env(
+        "Pendulum-v1", n_envs=1, seed=0, wrapper_class=gym.wrappers.TransformReward, wrapper_kwargs={"func": lambda r: 0.0}
+    )
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=pendulum_demos, tolerance=1e6, tolerance_scale="absolute", **TINY)
+    csv_logged(model, tmp_path)
+    model.learn(128 * 5)  # 640 steps: three time-limit truncations at 200, 400, 600
+    rows = read_progress(tmp_path)
+    assert rows and all(row["train/batch_has_reward"] == "0.0" for row in rows)
+    assert {row["train/step_case"] for row in rows} == {"no_reward"}
+    assert all(float(row["train/predicted_mmd2_change"]) < 0 for row in rows if row["train/is_line_search_success"] == "1.0")
