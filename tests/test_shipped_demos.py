@@ -16,11 +16,8 @@ from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
 #: tasks whose demonstrations are shipped; every other task of the paper is listed in NOT_SHIPPED with the reason
-SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5"]
-NOT_SHIPPED = {
-    "Walker2d-v5": "expert run not finished within issue 3's CPU budget (runs/experts/Walker2d-v5/)",
-    "Ant-v5": "no expert trained yet: it did not fit issue 3's CPU budget",
-}
+SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"]
+NOT_SHIPPED = {"Ant-v5": "no expert trained yet: it did not fit issue 3's CPU budget"}
 DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file
 TASKS = [
     pytest.param(env_id, marks=pytest.mark.skip(reason=NOT_SHIPPED[env_id])) if env_id in NOT_SHIPPED else env_id
