@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_softconstraint.zoo import ALGORITHMS, HYPERPARAMS_DIR
+from sb3_softconstraint.common.guided import PROJECT_ROOT
+from sb3_softconstraint.zoo import ALGORITHMS
 
-PROJECT_ROOT = HYPERPARAMS_DIR.parent
 DEMO_ROOT = PROJECT_ROOT / "demos"
 
 #: Table 1 of the paper: mean and std of the final policy's exact (dense) return over 5 seeds.

@@ -11,7 +11,6 @@ import functools
 import sys
 import traceback
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import optuna
@@ -21,10 +20,11 @@ from rl_zoo3.hyperparams_opt import convert_onpolicy_params, sample_trpo_params
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_softconstraint.baselines import AnnealedMMDPenaltyTRPO, MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO
+from sb3_softconstraint.common.guided import PROJECT_ROOT
 from sb3_softconstraint.softcon import SoftConstraintTRPO
 
 #: the project's hyperparameter files, one per algorithm (ours and the zoo's ppo / trpo on the sparse tasks)
-HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+HYPERPARAMS_DIR = PROJECT_ROOT / "hyperparams"
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     "softcon": SoftConstraintTRPO,

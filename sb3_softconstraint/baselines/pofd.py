@@ -69,16 +69,6 @@ class POfD(DemoGuidedTRPO):
         state_dicts, torch_vars = super()._get_torch_save_params()
         return [*state_dicts, "discriminator", "discriminator_optimizer"], torch_vars
 
-    def _standardised_features(self) -> tuple[th.Tensor, th.Tensor]:
-        """(agent features of the buffer in time-major order, demo features), standardised by the demos."""
-        buffer = self.rollout_buffer
-        demo_x = self._demo_features(self._resolve_demos())
-        agent_x = self._features(
-            obs_as_tensor(buffer.flat_view("observations"), self.device), th.as_tensor(buffer.flat_view("actions"))
-        )
-        mean, std = self._standardiser(demo_x)
-        return (agent_x - mean) / std, (demo_x - mean) / std
-
     def _train_discriminator(self, agent_x: th.Tensor, demo_x: th.Tensor) -> float:
         """A few cross-entropy minibatch steps, agent = 1 and demos = 0; returns the final accuracy on the batch."""
         n = self.discriminator_batch_size

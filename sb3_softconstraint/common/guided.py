@@ -346,15 +346,20 @@ class DemoGuidedTRPO(TRPO):
             return features
         return features[th.as_tensor(np.random.choice(len(features), cap, replace=False), device=features.device)]
 
-    def _compute_guidance(self) -> float:
-        """Measure MMD^2 of the batch against the demos and write the per-step cost 2 f(x_t) into the buffer."""
+    def _standardised_features(self) -> tuple[th.Tensor, th.Tensor]:
+        """(agent features of the buffer in time-major order, demo features), standardised by the demos."""
         buffer = self.rollout_buffer
         demo_x = self._demo_features(self._resolve_demos())
         agent_x = self._features(
             obs_as_tensor(buffer.flat_view("observations"), self.device), th.as_tensor(buffer.flat_view("actions"))
         )
         mean, std = self._standardiser(demo_x)
-        demo_x, agent_x = (demo_x - mean) / std, (agent_x - mean) / std
+        return (agent_x - mean) / std, (demo_x - mean) / std
+
+    def _compute_guidance(self) -> float:
+        """Measure MMD^2 of the batch against the demos and write the per-step cost 2 f(x_t) into the buffer."""
+        buffer = self.rollout_buffer
+        agent_x, demo_x = self._standardised_features()
         demo_sub = self._subsample(demo_x, self.mmd_max_demo_samples)
         agent_sub = self._subsample(agent_x, self.mmd_max_batch_samples)
         if self.kernel_bandwidth_ is None:
