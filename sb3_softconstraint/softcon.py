@@ -80,6 +80,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     :param cost_critic_net_arch: hidden layers of the cost critic (None: as the value network); small by default,
         since the witness is smooth and the cost critic is refit every update
     :param cost_learning_rate: Adam learning rate of the cost critic (None: ``learning_rate``)
+    :param center_cost: centre the per-step cost on the batch mean so that episode length is neutral (see
+        :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`); False: the raw witness
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: extra arguments of the policy
@@ -126,6 +128,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         cost_gae_lambda: float = 0.95,
         cost_critic_net_arch: Sequence[int] | None = (64, 64),
         cost_learning_rate: float | None = None,
+        center_cost: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -174,6 +177,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             cost_gae_lambda=cost_gae_lambda,
             cost_critic_net_arch=cost_critic_net_arch,
             cost_learning_rate=cost_learning_rate,
+            center_cost=center_cost,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,

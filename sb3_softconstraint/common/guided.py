@@ -160,6 +160,12 @@ class DemoGuidedTRPO(TRPO):
         policy's value network layout. Small by default: the witness is a smooth function and the cost-critic fit
         runs every update beside the value fit
     :param cost_learning_rate: Adam learning rate of the cost critic; None: ``learning_rate``
+    :param center_cost: subtract the batch mean from the per-step cost 2 f(x_t). MMD^2 compares the
+        *normalised* distribution of the batch's pairs with the demos'; its gradient is the return gradient of
+        the centred cost divided by the mean episode length, so centring is what makes episode length neutral.
+        With the raw witness (mostly positive while the agent is far from the demos) every step costs, and
+        ending episodes early looks like progress: on sparse Hopper the recovery steps shortened episodes from
+        18 to 9 steps while MMD^2 rose (results/analysis_hopper_termination). False: the raw witness
     """
 
     rollout_buffer: CostRolloutBuffer
@@ -194,6 +200,7 @@ class DemoGuidedTRPO(TRPO):
         cost_gae_lambda: float = 0.95,
         cost_critic_net_arch: Sequence[int] | None = (64, 64),
         cost_learning_rate: float | None = None,
+        center_cost: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -241,6 +248,7 @@ class DemoGuidedTRPO(TRPO):
         self.cost_gae_lambda = cost_gae_lambda
         self.cost_critic_net_arch = cost_critic_net_arch
         self.cost_learning_rate = cost_learning_rate
+        self.center_cost = center_cost
         # Learned state; names differ from constructor arguments so rl-zoo3's ``-i`` cannot reset them.
         self.kernel_bandwidth_: list[float] | None = None
         self._demo_data: Demonstrations | None = None
@@ -372,9 +380,11 @@ class DemoGuidedTRPO(TRPO):
         with th.no_grad():
             mmd2_now = float(mmd2(agent_sub, demo_sub, self.kernel_bandwidth_, unbiased=self.mmd_estimator == "unbiased"))
             costs = 2.0 * witness(agent_x, agent_sub, demo_sub, self.kernel_bandwidth_)
+        self.logger.record("train/mean_cost", float(costs.mean()))
+        if self.center_cost:
+            costs = costs - costs.mean()
         buffer.set_costs(costs.cpu().numpy())
         self.logger.record("train/mmd2", mmd2_now)
-        self.logger.record("train/mean_cost", float(costs.mean()))
         self.logger.record("train/kernel_bandwidth", float(np.mean(self.kernel_bandwidth_)))
         return mmd2_now
 
