@@ -1,9 +1,12 @@
-"""Plot a SoftConstraintTRPO run's constraint diagnostics from its SB3 ``progress.csv``.
+"""Plot a SoftConstraintTRPO run's constraint diagnostics from its SB3 ``progress.csv`` or stdout log.
 
     python -m sb3_softconstraint.diagnostics runs/quickstart/InvertedDoublePendulum-v5_0/progress.csv --out run.png
+    python -m sb3_softconstraint.diagnostics before/train.log after/train.log --labels before after --out cmp.png
 
-Top: MMD^2 of each batch against the demos and the annealed tolerance d_k, the update's step case
-marked underneath. Bottom: the dense episode return (and the sparse one when logged).
+One run: top, MMD^2 of each batch against the demos and the annealed tolerance d_k, the update's step
+case marked underneath; bottom, the dense episode return (and the sparse one when logged). Several runs:
+MMD^2, mean episode length and dense return of each, side by side. A log is either SB3's ``progress.csv``
+or the text its stdout logger prints (the ``train.log`` of a benchmark run).
 """
 
 import argparse
@@ -18,9 +21,61 @@ import matplotlib.pyplot as plt  # noqa: E402
 CASE_COLOURS = {"recovery": "tab:red", "no_reward": "tab:orange", "constrained": "tab:blue", "trpo": "tab:green"}
 
 
+def _stdout_tables(path: Path) -> list[dict[str, str]]:
+    """The key/value tables SB3's stdout logger prints, one dict per dump, keys as in progress.csv."""
+    rows: list[dict[str, str]] = []
+    row: dict[str, str] = {}
+    section = ""
+    for line in path.read_text().splitlines():
+        if line.startswith("---"):
+            if row:
+                rows.append(row)
+            row, section = {}, ""
+            continue
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")] if line.startswith("|") else []
+        if len(cells) != 2:
+            continue
+        key, value = cells
+        if key.endswith("/") and not value:
+            section = key
+        elif key:
+            row[section + key] = value
+    if row:
+        rows.append(row)
+    return rows
+
+
+def read_updates(log: Path) -> list[dict[str, str]]:
+    """Rows of a run's log that carry an update (``train/mmd2``), from progress.csv or a stdout log."""
+    if log.suffix == ".csv":
+        with open(log) as file:
+            rows = list(csv.DictReader(file))
+    else:
+        rows = _stdout_tables(log)
+    return [row for row in rows if row.get("train/mmd2")]
+
+
+def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str | None = None) -> None:
+    figure, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    for log, label in zip(logs, labels, strict=True):
+        rows = read_updates(log)
+        steps = [float(row["time/total_timesteps"]) for row in rows]
+        for axis, key in zip(axes, ("train/mmd2", "rollout/ep_len_mean", "rollout/ep_rew_mean"), strict=True):
+            axis.plot(steps, [float(row.get(key) or "nan") for row in rows], label=label)
+    for axis, name in zip(axes, ("MMD$^2$ (batch vs demos)", "mean episode length", "dense episode return"), strict=True):
+        axis.set_title(name, fontsize=9)
+        axis.set_xlabel("environment steps")
+    axes[0].legend(fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=110)
+    plt.close(figure)
+
+
 def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
-    with open(progress) as file:
-        rows = [row for row in csv.DictReader(file) if row.get("train/mmd2")]
+    rows = read_updates(progress)
     steps = [float(row["time/total_timesteps"]) for row in rows]
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     top.plot(steps, [float(row["train/mmd2"]) for row in rows], label="MMD$^2$ (batch vs demos)")
@@ -48,11 +103,23 @@ def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("progress", type=Path, help="progress.csv of a SoftConstraintTRPO run")
+    parser.add_argument("logs", type=Path, nargs="+", help="progress.csv or stdout log of each run")
+    parser.add_argument("--labels", nargs="+", default=None, help="one per log (default: the file names)")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--title", default=None)
     args = parser.parse_args()
-    plot_progress(args.progress, args.out, args.title)
+    for log in args.logs:
+        if not log.is_file():
+            parser.error(f"{log}: no such file; give a run's progress.csv or its stdout log")
+        if not read_updates(log):
+            parser.error(f"{log}: no update rows with train/mmd2; is it a demo-guided run's log?")
+    if len(args.logs) == 1:
+        plot_progress(args.logs[0], args.out, args.title)
+        return
+    labels = args.labels or [str(log) for log in args.logs]
+    if len(labels) != len(args.logs):
+        parser.error(f"{len(args.logs)} logs but {len(labels)} labels")
+    plot_comparison(args.logs, labels, args.out, args.title)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,60 @@
+"""The diagnostics plot reads SB3's stdout log tables exactly as the same logger's progress.csv."""
+
+import subprocess
+import sys
+
+import pytest
+from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, Logger
+
+from sb3_softconstraint.diagnostics import read_updates
+
+
+def _log_both(folder):
+    text, table = folder / "train.log", folder / "progress.csv"
+    with open(text, "w") as stream:
+        logger = Logger(str(folder), [HumanOutputFormat(stream), CSVOutputFormat(str(table))])
+        logger.record("time/total_timesteps", 0)
+        logger.record("rollout/ep_rew_mean", 1.5)
+        logger.dump(0)  # SB3 dumps once before the first update: no train/ keys
+        for update in range(1, 4):
+            logger.record("time/total_timesteps", 2048 * update)
+            logger.record("rollout/ep_len_mean", 10.0 + update)
+            logger.record("rollout/ep_rew_mean", -0.25 * update)
+            logger.record("train/mmd2", 0.4 / update)
+            logger.record("train/tolerance", 0.04)
+            logger.record("train/step_case", "recovery" if update < 3 else "constrained", exclude="tensorboard")
+            logger.dump(2048 * update)
+        logger.close()
+    return text, table
+
+
+def test_stdout_log_gives_the_rows_of_progress_csv(tmp_path):
+    text, table = _log_both(tmp_path)
+    from_text, from_csv = read_updates(text), read_updates(table)
+    assert len(from_text) == len(from_csv) == 3
+    for parsed, reference in zip(from_text, from_csv, strict=True):
+        for key, value in reference.items():
+            if value == "":
+                continue
+            if key == "train/step_case":
+                assert parsed[key] == value
+            else:
+                assert float(parsed[key]) == pytest.approx(
+                    float(value), rel=5e-3
+                )  # the stdout logger prints 3 significant digits
+
+
+def test_cli_plots_one_run_and_a_comparison_and_rejects_bad_logs(tmp_path):
+    text, table = _log_both(tmp_path)
+    command = [sys.executable, "-m", "sb3_softconstraint.diagnostics"]
+    subprocess.run(command + [str(table), "--out", str(tmp_path / "one.png")], check=True)
+    subprocess.run(command + [str(text), str(table), "--labels", "a", "b", "--out", str(tmp_path / "two.png")], check=True)
+    assert (tmp_path / "one.png").stat().st_size > 0 and (tmp_path / "two.png").stat().st_size > 0
+    empty = tmp_path / "empty.log"
+    empty.write_text("nothing logged\n")
+    failed = subprocess.run(command + [str(empty), "--out", str(tmp_path / "x.png")], capture_output=True, text=True)
+    assert failed.returncode != 0 and "no update rows" in failed.stderr
+    failed = subprocess.run(
+        command + [str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x.png")], capture_output=True, text=True
+    )
+    assert failed.returncode != 0 and "no such file" in failed.stderr
