@@ -45,23 +45,27 @@ def _stdout_tables(path: Path) -> list[dict[str, str]]:
     return rows
 
 
-def read_updates(log: Path) -> list[dict[str, str]]:
-    """Rows of a run's log that carry an update (``train/mmd2``), from progress.csv or a stdout log."""
+def read_rows(log: Path) -> list[dict[str, str]]:
+    """Every dump of a run's log, from progress.csv or a stdout log."""
     if log.suffix == ".csv":
         with open(log) as file:
-            rows = list(csv.DictReader(file))
-    else:
-        rows = _stdout_tables(log)
-    return [row for row in rows if row.get("train/mmd2")]
+            return list(csv.DictReader(file))
+    return _stdout_tables(log)
+
+
+def read_updates(log: Path) -> list[dict[str, str]]:
+    """Rows of a run's log that carry an update (``train/mmd2``)."""
+    return [row for row in read_rows(log) if row.get("train/mmd2")]
 
 
 def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str | None = None) -> None:
     figure, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for log, label in zip(logs, labels, strict=True):
-        rows = read_updates(log)
-        steps = [float(row["time/total_timesteps"]) for row in rows]
+        # An evaluation dumps mid-rollout, taking the last update's train/ keys with it: read every dump.
+        rows = read_rows(log)
         for axis, key in zip(axes, ("train/mmd2", "rollout/ep_len_mean", "rollout/ep_rew_mean"), strict=True):
-            axis.plot(steps, [float(row.get(key) or "nan") for row in rows], label=label)
+            logged = [row for row in rows if row.get(key)]
+            axis.plot([float(row["time/total_timesteps"]) for row in logged], [float(row[key]) for row in logged], label=label)
     for axis, name in zip(axes, ("MMD$^2$ (batch vs demos)", "mean episode length", "dense episode return"), strict=True):
         axis.set_title(name, fontsize=9)
         axis.set_xlabel("environment steps")
