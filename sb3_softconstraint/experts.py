@@ -160,28 +160,11 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         max_grad_norm=1,
         vf_coef=0.871923,
     ),
-    # rl-zoo3's Ant-v4 entry is only the MuJoCo default (SB3's PPO defaults), which on Ant-v5 stayed below 420
-    # (episodes ending at ~500 steps) after 1M steps; its tuned Ant entry is AntBulletEnv-v0 (gSDE, 16 envs).
-    "Ant-v5": dict(
-        zoo_entry="AntBulletEnv-v0",
-        n_envs=16,
-        n_timesteps=2_000_000,
-        batch_size=128,
-        n_steps=512,
-        gamma=0.99,
-        gae_lambda=0.9,
-        n_epochs=20,
-        ent_coef=0.0,
-        sde_sample_freq=4,
-        max_grad_norm=0.5,
-        vf_coef=0.5,
-        learning_rate=3e-5,
-        use_sde=True,
-        clip_range=0.4,
-        policy_kwargs=dict(
-            log_std_init=-1, ortho_init=False, activation_fn=torch.nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256])
-        ),
-    ),
+    # rl-zoo3's Ant-v4 entry is the MuJoCo default: SB3's PPO defaults with normalisation (its budget is 2M steps).
+    # On Ant-v5 it reached at most 837 in 1M steps (episodes ending at ~500 steps); the zoo's tuned Ant entry
+    # (AntBulletEnv-v0: gSDE, 16 envs) fell to 9-step episodes by 150k: the control cost makes early steps
+    # negative, so ending the episode pays. Neither was run to the end here.
+    "Ant-v5": dict(zoo_entry="Ant-v4", n_envs=1, n_timesteps=1_000_000),
 }
 
 #: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
