@@ -2,6 +2,7 @@
 
     python -m sb3_softconstraint.diagnostics runs/quickstart/InvertedDoublePendulum-v5_0/progress.csv --out run.png
     python -m sb3_softconstraint.diagnostics before/train.log after/train.log --labels before after --out cmp.png
+    python -m sb3_softconstraint.diagnostics run/train.log --summary    # step cases, line search, nu > 0, ...
 
 One run: top, MMD^2 of each batch against the demos and the annealed tolerance d_k, the update's step
 case marked underneath; bottom, the dense episode return (and the sparse one when logged). Several runs:
@@ -11,9 +12,13 @@ or the text its stdout logger prints (the ``train.log`` of a benchmark run).
 
 import argparse
 import csv
+import json
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -78,6 +83,35 @@ def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str |
     plt.close(figure)
 
 
+def summarise(log: Path) -> dict[str, Any]:
+    """Counts and means over a run's updates: step cases, line search, how often the MMD^2 constraint binds."""
+    rows = read_updates(log)
+
+    def values(key: str) -> list[float]:
+        return [float(row[key]) for row in rows if row.get(key) not in (None, "")]
+
+    nu = values("train/lagrange_nu")
+    shrinks = values("train/line_search_shrinks")
+    accepted = values("train/is_line_search_success")
+    mmd = values("train/mmd2")
+    tolerance = values("train/tolerance")
+    return {
+        "log": str(log),
+        "updates": len(rows),
+        "step_cases": dict(Counter(row.get("train/step_case", "") for row in rows)),
+        "line_search_rejected": int(sum(1 for a in accepted if a == 0)),
+        "line_search_mean_shrinks": float(np.mean(shrinks)) if shrinks else None,
+        # nu > 0: the linearised MMD^2 constraint is active at the step's optimum; of the updates that solved the
+        # dual (SoftConstraintTRPO, batches with reward)
+        "constraint_active_fraction": float(np.mean([n > 0 for n in nu])) if nu else None,
+        "mean_kl": float(np.mean(values("train/kl_divergence_loss"))) if rows else None,
+        "mean_cost_explained_variance": float(np.mean(values("train/cost_explained_variance"))) if rows else None,
+        "first_mmd2": mmd[0] if mmd else None,
+        "last_mmd2": mmd[-1] if mmd else None,
+        "last_tolerance": tolerance[-1] if tolerance else None,
+    }
+
+
 def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
     rows = read_updates(progress)
     steps = [float(row["time/total_timesteps"]) for row in rows]
@@ -109,14 +143,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("logs", type=Path, nargs="+", help="progress.csv or stdout log of each run")
     parser.add_argument("--labels", nargs="+", default=None, help="one per log (default: the file names)")
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=None, help="the PNG to write")
     parser.add_argument("--title", default=None)
+    parser.add_argument("--summary", action="store_true", help="print per-run counts and means as JSON")
     args = parser.parse_args()
+    if args.out is None and not args.summary:
+        parser.error("give --out PLOT.png, --summary, or both")
     for log in args.logs:
         if not log.is_file():
             parser.error(f"{log}: no such file; give a run's progress.csv or its stdout log")
         if not read_updates(log):
             parser.error(f"{log}: no update rows with train/mmd2; is it a demo-guided run's log?")
+    if args.summary:
+        print(json.dumps([summarise(log) for log in args.logs], indent=2))
+    if args.out is None:
+        return
     if len(args.logs) == 1:
         plot_progress(args.logs[0], args.out, args.title)
         return

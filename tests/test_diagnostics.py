@@ -6,7 +6,7 @@ import sys
 import pytest
 from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, Logger
 
-from sb3_softconstraint.diagnostics import read_updates
+from sb3_softconstraint.diagnostics import read_updates, summarise
 
 
 def _log_both(folder):
@@ -23,6 +23,9 @@ def _log_both(folder):
             logger.record("train/mmd2", 0.4 / update)
             logger.record("train/tolerance", 0.04)
             logger.record("train/step_case", "recovery" if update < 3 else "constrained", exclude="tensorboard")
+            logger.record("train/lagrange_nu", [0.0, 0.0, 2.5][update - 1])
+            logger.record("train/is_line_search_success", float(update != 2))
+            logger.record("train/line_search_shrinks", [0, 10, 1][update - 1])
             logger.dump(2048 * update)
         logger.close()
     return text, table
@@ -58,3 +61,15 @@ def test_cli_plots_one_run_and_a_comparison_and_rejects_bad_logs(tmp_path):
         command + [str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x.png")], capture_output=True, text=True
     )
     assert failed.returncode != 0 and "no such file" in failed.stderr
+
+
+def test_summary_counts_cases_line_search_and_active_constraint(tmp_path):
+    text, table = _log_both(tmp_path)
+    for log in (text, table):
+        summary = summarise(log)
+        assert summary["updates"] == 3
+        assert summary["step_cases"] == {"recovery": 2, "constrained": 1}
+        assert summary["line_search_rejected"] == 1
+        assert summary["line_search_mean_shrinks"] == pytest.approx(11 / 3)
+        assert summary["constraint_active_fraction"] == pytest.approx(1 / 3)
+        assert summary["first_mmd2"] == pytest.approx(0.4) and summary["last_mmd2"] == pytest.approx(0.4 / 3, rel=5e-3)
