@@ -163,8 +163,9 @@ class DemoGuidedTRPO(TRPO):
     :param center_cost: subtract the batch mean from the per-step cost 2 f(x_t). MMD^2 compares the
         *normalised* distribution of the batch's pairs with the demos'; its gradient is the return gradient of
         the centred cost divided by the mean episode length, so centring is what makes episode length neutral.
-        With the raw witness (mostly positive while the agent is far from the demos) every step costs, and
-        ending episodes early looks like progress: on sparse Hopper the recovery steps shortened episodes from
+        With the raw witness every step carries the batch's mean cost, whose sign depends on the task (+0.46 on
+        sparse Hopper's first batch, -0.23 on InvertedDoublePendulum's): ending episodes early looks like progress
+        on one and surviving on the other. On Hopper the recovery steps shortened episodes from
         18 to 9 steps while MMD^2 rose (results/analysis_hopper_termination). False: the raw witness
     """
 
