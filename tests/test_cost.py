@@ -77,7 +77,7 @@ def test_centred_cost_return_gradient_is_the_normalised_occupancy_gradient():
         transitions = rng.dirichlet(np.ones(n_states), size=(n_states, n_actions))
         transitions *= rng.uniform(0.5, 0.95, size=(n_states, n_actions, 1))  # leave mass for termination
         start = rng.dirichlet(np.ones(n_states))
-        cost = rng.uniform(0.0, 1.0, size=(n_states, n_actions))  # a mostly positive witness, as far from demos
+        cost = rng.uniform(0.0, 1.0, size=(n_states, n_actions))  # a positive mean cost, as on Hopper
         logits = rng.normal(size=(n_states, n_actions))
         true, centred, raw = _gradients(logits, transitions, start, cost)
         np.testing.assert_allclose(centred, true, rtol=1e-5, atol=1e-8)
