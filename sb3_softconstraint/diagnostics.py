@@ -124,10 +124,14 @@ def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
     top.set_yscale("symlog", linthresh=1e-3)
     top.set_ylabel("MMD$^2$")
     top.legend(fontsize=7)
-    bottom.plot(steps, [float(row["rollout/ep_rew_mean"]) for row in rows], label="dense episode return (train)")
-    if rows and rows[0].get("rollout/sparse_ep_rew_mean"):
+    # Episode statistics from every dump that has them (an evaluation dump carries train/ keys but no rollout/).
+    episodes = [row for row in read_rows(progress) if row.get("rollout/ep_rew_mean")]
+    episode_steps = [float(row["time/total_timesteps"]) for row in episodes]
+    bottom.plot(episode_steps, [float(row["rollout/ep_rew_mean"]) for row in episodes], label="dense episode return (train)")
+    if episodes and episodes[0].get("rollout/sparse_ep_rew_mean"):
         twin = bottom.twinx()
-        twin.plot(steps, [float(row["rollout/sparse_ep_rew_mean"] or "nan") for row in rows], color="grey", linewidth=0.8)
+        sparse = [float(row.get("rollout/sparse_ep_rew_mean") or "nan") for row in episodes]
+        twin.plot(episode_steps, sparse, color="grey", linewidth=0.8)
         twin.set_ylabel("sparse return", color="grey")
     bottom.set_xlabel("environment steps")
     bottom.set_ylabel("dense return")

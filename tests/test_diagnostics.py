@@ -73,3 +73,28 @@ def test_summary_counts_cases_line_search_and_active_constraint(tmp_path):
         assert summary["line_search_mean_shrinks"] == pytest.approx(11 / 3)
         assert summary["constraint_active_fraction"] == pytest.approx(1 / 3)
         assert summary["first_mmd2"] == pytest.approx(0.4) and summary["last_mmd2"] == pytest.approx(0.4 / 3, rel=5e-3)
+
+
+def test_one_run_plot_reads_episode_statistics_from_every_dump(tmp_path):
+    """An evaluation dumps mid-rollout with the last update's train/ keys and no rollout/ keys."""
+    from sb3_softconstraint.diagnostics import plot_progress
+
+    text = tmp_path / "train.log"
+    with open(text, "w") as stream:
+        logger = Logger(str(tmp_path), [HumanOutputFormat(stream)])
+        for update in range(1, 4):
+            logger.record("time/total_timesteps", 2048 * update)
+            logger.record("rollout/ep_rew_mean", float(update))
+            logger.record("train/mmd2", 0.1)
+            logger.record("train/tolerance", 0.05)
+            logger.record("train/step_case", "trpo", exclude="tensorboard")
+            logger.dump(2048 * update)
+            logger.record("time/total_timesteps", 2048 * update + 100)
+            logger.record("eval/mean_reward", 3.0)
+            logger.record("train/mmd2", 0.1)
+            logger.record("train/tolerance", 0.05)
+            logger.record("train/step_case", "trpo", exclude="tensorboard")
+            logger.dump(2048 * update + 100)
+        logger.close()
+    plot_progress(text, tmp_path / "one.png")
+    assert (tmp_path / "one.png").stat().st_size > 0
