@@ -113,7 +113,8 @@ def summarise(log: Path) -> dict[str, Any]:
 
 
 def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
-    rows = read_updates(progress)
+    dumps = read_rows(progress)
+    rows = [row for row in dumps if row.get("train/mmd2")]
     steps = [float(row["time/total_timesteps"]) for row in rows]
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     top.plot(steps, [float(row["train/mmd2"]) for row in rows], label="MMD$^2$ (batch vs demos)")
@@ -125,7 +126,7 @@ def plot_progress(progress: Path, out: Path, title: str | None = None) -> None:
     top.set_ylabel("MMD$^2$")
     top.legend(fontsize=7)
     # Episode statistics from every dump that has them (an evaluation dump carries train/ keys but no rollout/).
-    episodes = [row for row in read_rows(progress) if row.get("rollout/ep_rew_mean")]
+    episodes = [row for row in dumps if row.get("rollout/ep_rew_mean")]
     episode_steps = [float(row["time/total_timesteps"]) for row in episodes]
     bottom.plot(episode_steps, [float(row["rollout/ep_rew_mean"]) for row in episodes], label="dense episode return (train)")
     if episodes and episodes[0].get("rollout/sparse_ep_rew_mean"):
