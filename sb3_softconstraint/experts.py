@@ -14,7 +14,8 @@ Two sub-commands::
     python -m sb3_softconstraint.experts record --env InvertedDoublePendulum-v5 --seed 0
 
 ``train --resume`` continues a run from its last checkpoint (also to mark an interrupted run finished at it);
-``train --hyperparams mujoco-defaults`` uses rl-zoo3's MuJoCo defaults instead of the tuned entry. ``record``
+``train --hyperparams mujoco-defaults`` uses rl-zoo3's MuJoCo defaults instead of the tuned entry
+(``zoo-mujoco-policy``: the same with the policy of its tuned MuJoCo entries). ``record``
 can force the checkpoints (``--checkpoint-step``, ``--expert-step``, ``--min-step``) and take the expert from
 another run (``--expert-run-dir``); the manifest says which rule chose each file.
 
@@ -54,6 +55,7 @@ __all__ = [
     "DEMO_RETURNS",
     "EXPERT_HYPERPARAMS",
     "MUJOCO_DEFAULTS",
+    "HYPERPARAM_PRESETS",
     "CheckpointEvaluator",
     "Rollout",
     "checkpoint_schedule",
@@ -160,16 +162,38 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         max_grad_norm=1,
         vf_coef=0.871923,
     ),
-    # rl-zoo3's Ant-v4 entry is the MuJoCo default: SB3's PPO defaults with normalisation (its budget is 2M steps).
-    # On Ant-v5 it reached at most 837 in 1M steps (episodes ending at ~500 steps); the zoo's tuned Ant entry
-    # (AntBulletEnv-v0: gSDE, 16 envs) fell to 9-step episodes by 150k: the control cost makes early steps
-    # negative, so ending the episode pays. Neither was run to the end here.
-    "Ant-v5": dict(zoo_entry="Ant-v4", n_envs=1, n_timesteps=1_000_000),
+    # rl-zoo3's Ant-v4 entry is the MuJoCo default (SB3's PPO defaults with normalisation; results/ant_expert_attempts):
+    # on Ant-v5 it reached at most 837 in 1M steps and the zoo's tuned Ant entry (AntBulletEnv-v0: gSDE, 16 envs)
+    # fell to 9-step episodes by 150k. With the default initial action std of 1 the control cost exceeds the healthy
+    # reward (-1.15 per step for random actions, 81-step episodes; `ant_reward_per_std.py` there), so ending the
+    # episode pays. This entry is the MuJoCo default with a smaller initial std (log_std_init=-1: +0.48 per step),
+    # the one change, as the zoo's tuned MuJoCo entries do (log_std_init=-2).
+    "Ant-v5": dict(
+        zoo_entry="Ant-v4 (mujoco-defaults) with policy_kwargs log_std_init=-1",
+        n_envs=1,
+        n_timesteps=2_000_000,
+        policy_kwargs=dict(log_std_init=-1.0),
+    ),
 }
 
 #: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
 #: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
 MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
+
+#: the MuJoCo defaults with the policy of the zoo's tuned MuJoCo entries (ReLU, 256x256, log_std_init=-2).
+#: ``train --hyperparams zoo-mujoco-policy``.
+ZOO_MUJOCO_POLICY_DEFAULTS: dict[str, Any] = dict(
+    zoo_entry="mujoco-defaults with the tuned MuJoCo entries' policy_kwargs",
+    n_envs=1,
+    n_timesteps=1_000_000,
+    policy_kwargs=_ZOO_MUJOCO_POLICY,
+)
+
+#: ``train --hyperparams`` presets other than the task's own ("tuned") entry
+HYPERPARAM_PRESETS: dict[str, dict[str, Any]] = {
+    "mujoco-defaults": MUJOCO_DEFAULTS,
+    "zoo-mujoco-policy": ZOO_MUJOCO_POLICY_DEFAULTS,
+}
 
 #: Episode seeds: checkpoint evaluation / imperfect candidates use EVAL_SEED + i, the many-pairs sets their own range
 EVAL_SEED = 10_000
@@ -374,7 +398,7 @@ def train(args: argparse.Namespace) -> None:
     """Train (or resume) a PPO expert on the dense reward with periodic evaluated checkpoints."""
     torch.set_num_threads(1)
     env_id = args.env
-    params = MUJOCO_DEFAULTS if args.hyperparams == "mujoco-defaults" else EXPERT_HYPERPARAMS[env_id]
+    params = EXPERT_HYPERPARAMS[env_id] if args.hyperparams == "tuned" else HYPERPARAM_PRESETS[args.hyperparams]
     total = args.total_timesteps or params["n_timesteps"]
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -398,7 +422,7 @@ def train(args: argparse.Namespace) -> None:
         total_timesteps=total,
         hyperparams=params,
         # a resumed run lists every command that trained it, in order
-        commands=[*_training_commands(previous), " ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]])],
+        commands=[*_training_commands(previous), args.command_line],
         versions=package_versions(),
     )
     config_path.write_text(_to_json(config))
@@ -486,9 +510,14 @@ def record(args: argparse.Namespace) -> None:
     candidates = [r for r in candidates if r["step"] >= args.min_step]
     if not candidates and args.checkpoint_step is None:
         raise ValueError(f"{run_dir} has no intermediate checkpoint at >= {args.min_step} steps to record from")
-    chosen = min(candidates, key=lambda r: abs(r["mean_return"] - target))
     if args.checkpoint_step is not None:
-        chosen = next(r for r in rows if int(r["step"]) == args.checkpoint_step)
+        forced = [r for r in rows if int(r["step"]) == args.checkpoint_step]
+        if not forced:
+            steps = ", ".join(str(int(r["step"])) for r in rows)
+            raise ValueError(f"--checkpoint-step {args.checkpoint_step} is not a checkpoint of {run_dir}; it has {steps}")
+        chosen = forced[0]
+    else:
+        chosen = min(candidates, key=lambda r: abs(r["mean_return"] - target))
     step = int(chosen["step"])
     env = _make_eval_env(env_id)
     model, normalizer = load_policy(run_dir / f"ckpt_{step}.zip", run_dir / f"ckpt_{step}_vecnormalize.pkl", env_id)
@@ -509,7 +538,7 @@ def record(args: argparse.Namespace) -> None:
         training_seed=args.seed,
         training_commands=_training_commands(config),
         hyperparams=config["hyperparams"],
-        record_command=" ".join(["python -m sb3_softconstraint.experts", *sys.argv[1:]]),
+        record_command=args.command_line,
         versions=package_versions(),
         replay="rollout(model, normalizer, make_sparse_env(env), seed): deterministic policy, obs normalised with the frozen "
         "VecNormalize statistics, raw obs / clipped actions / dense rewards recorded",
@@ -569,7 +598,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_train.add_argument("--early-freq", type=int, default=5_000)
     p_train.add_argument("--freq", type=int, default=25_000)
     p_train.add_argument("--n-eval-episodes", type=int, default=5)
-    p_train.add_argument("--hyperparams", choices=["tuned", "mujoco-defaults"], default="tuned", help="zoo entry to use")
+    p_train.add_argument("--hyperparams", choices=["tuned", *HYPERPARAM_PRESETS], default="tuned", help="zoo entry to use")
     p_train.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --run-dir")
     p_train.set_defaults(func=train)
     p_rec = sub.add_parser("record", help="record demonstrations from a trained run")
@@ -585,7 +614,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_rec.add_argument("--n-candidates", type=int, default=10, help="episodes of the chosen checkpoint to pick from")
     p_rec.add_argument("--n-pairs", type=int, default=5_000, help="pairs of imperfect_many/expert (0: skip them)")
     p_rec.set_defaults(func=record)
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.command_line = " ".join(["python -m sb3_softconstraint.experts", *argv])  # recorded in config / manifest
     args.func(args)
 
 
