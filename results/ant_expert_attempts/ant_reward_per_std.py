@@ -15,7 +15,8 @@ MAX_STEPS = 1000
 
 env = gym.make("Ant-v5")
 rng = np.random.default_rng(0)
-print(f"std  log_std  reward/step  ctrl_cost/step  healthy/step  mean_length  ({N_EPISODES} episodes, seeds 0..{N_EPISODES - 1})")
+print(f"{N_EPISODES} episodes (reset seeds 0..{N_EPISODES - 1}) of at most {MAX_STEPS} steps per std")
+print("std  log_std  reward/step  ctrl_cost/step  healthy/step  mean_length")
 for std in STDS:
     per_step, ctrl, healthy, lengths = [], [], [], []
     for episode in range(N_EPISODES):
