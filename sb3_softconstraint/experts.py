@@ -165,14 +165,15 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     # rl-zoo3's Ant-v4 entry is the MuJoCo default (SB3's PPO defaults with normalisation; results/ant_expert_attempts):
     # on Ant-v5 it reached at most 837 in 1M steps and the zoo's tuned Ant entry (AntBulletEnv-v0: gSDE, 16 envs)
     # fell to 9-step episodes by 150k. With the default initial action std of 1 the control cost exceeds the healthy
-    # reward (-1.15 per step for random actions, 81-step episodes; `ant_reward_per_std.py` there), so ending the
-    # episode pays. This entry is the MuJoCo default with a smaller initial std (log_std_init=-1: +0.48 per step),
-    # the one change, as the zoo's tuned MuJoCo entries do (log_std_init=-2).
+    # reward (-1.03 per step for random actions, 101-step episodes; `ant_reward_per_std.py` there), so ending the
+    # episode pays. This entry is the MuJoCo default with the policy of the zoo's tuned MuJoCo entries (ReLU,
+    # 256x256, log_std_init=-2: +0.92 per step); log_std_init=-1 alone (+0.46 per step) kept the episodes but its
+    # returns swung between 990 and 1380 over 275k steps.
     "Ant-v5": dict(
-        zoo_entry="Ant-v4 (mujoco-defaults) with policy_kwargs log_std_init=-1",
+        zoo_entry="Ant-v4 (mujoco-defaults) with the tuned MuJoCo entries' policy_kwargs",
         n_envs=1,
         n_timesteps=2_000_000,
-        policy_kwargs=dict(log_std_init=-1.0),
+        policy_kwargs=_ZOO_MUJOCO_POLICY,
     ),
 }
 
