@@ -41,6 +41,10 @@ def _train(run_dir: Path, total: int, *extra: str) -> None:
     )
 
 
+def _record(run_dir: Path, out_dir: Path, *extra: str) -> None:
+    main(["record", "--env", ENV, "--run-dir", str(run_dir), "--out-dir", str(out_dir), *extra])
+
+
 def _steps(run_dir: Path) -> list[int]:
     with open(run_dir / "checkpoints.csv") as file:
         return [int(float(row["step"])) for row in csv.DictReader(file)]
@@ -92,23 +96,7 @@ def test_existing_run_needs_resume_and_resume_keeps_checkpoints(trained_run: Pat
 def test_record_writes_replayable_demos(trained_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "demos"
     target = 40.0
-    main(
-        [
-            "record",
-            "--env",
-            ENV,
-            "--run-dir",
-            str(trained_run),
-            "--out-dir",
-            str(out),
-            "--target",
-            str(target),
-            "--n-candidates",
-            "3",
-            "--n-pairs",
-            "60",
-        ]
-    )
+    _record(trained_run, out, "--target", str(target), "--n-candidates", "3", "--n-pairs", "60")
     manifest = json.loads((out / "manifest.json").read_text())
     imperfect = manifest["imperfect"]
     # the final checkpoint is the expert, so the only intermediate one is chosen
@@ -128,18 +116,4 @@ def test_record_writes_replayable_demos(trained_run: Path, tmp_path: Path) -> No
 
 def test_record_unknown_checkpoint_step(trained_run: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a checkpoint.*1024, 2048"):
-        main(
-            [
-                "record",
-                "--env",
-                ENV,
-                "--run-dir",
-                str(trained_run),
-                "--out-dir",
-                str(tmp_path),
-                "--checkpoint-step",
-                "999",
-                "--n-pairs",
-                "0",
-            ]
-        )
+        _record(trained_run, tmp_path, "--checkpoint-step", "999", "--n-pairs", "0")
