@@ -15,27 +15,39 @@ from sb3_softconstraint.envs import make_sparse_env
 from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
-#: tasks whose demonstrations are shipped; every other task of the paper is listed in NOT_SHIPPED with the reason
-SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"]
-NOT_SHIPPED = {"Ant-v5": "no expert trained yet: it did not fit issue 3's CPU budget"}
+#: tasks whose demonstrations are shipped (all six)
+SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
 DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file
-TASKS = [
-    pytest.param(env_id, marks=pytest.mark.skip(reason=NOT_SHIPPED[env_id])) if env_id in NOT_SHIPPED else env_id
-    for env_id in DEMO_RETURNS
-]
+#: (task, file) not shipped yet, with the reason; every other (task, file) must be there
+PENDING = {
+    ("Ant-v5", "expert"): "no PPO run on Ant-v5 has yet beaten the imperfect demo clearly (results/ant_expert_attempts)",
+}
+
+
+def _cases(names: list[str]) -> list[Any]:
+    cases = []
+    for env_id in DEMO_RETURNS:
+        for name in names:
+            reason = PENDING.get((env_id, name))
+            cases.append(pytest.param(env_id, name, marks=pytest.mark.skip(reason=reason)) if reason else (env_id, name))
+    return cases
 
 
 def test_every_task_is_listed() -> None:
-    assert sorted(SHIPPED + list(NOT_SHIPPED)) == sorted(DEMO_RETURNS)
-    assert not set(SHIPPED) & set(NOT_SHIPPED)
+    assert sorted(SHIPPED) == sorted(DEMO_RETURNS)
+    for env_id in SHIPPED:
+        manifest = _manifest(env_id)
+        for name in DEMO_FILES:
+            pending = (env_id, name) in PENDING
+            # a pending file is absent from the folder and the manifest; a shipped one is in both
+            assert (name in manifest) == (DEMOS / env_id / f"{name}.npz").is_file() == (not pending), (env_id, name)
 
 
 def _manifest(env_id: str) -> dict[str, Any]:
     return json.loads((DEMOS / env_id / "manifest.json").read_text())
 
 
-@pytest.mark.parametrize("env_id", TASKS)
-@pytest.mark.parametrize("name", sorted(DEMO_FILES))
+@pytest.mark.parametrize(("env_id", "name"), _cases(sorted(DEMO_FILES)))
 def test_demo_loads_and_matches_manifest(env_id: str, name: str) -> None:
     env = gym.make(env_id)
     entry = _manifest(env_id)[name]
@@ -47,18 +59,23 @@ def test_demo_loads_and_matches_manifest(env_id: str, name: str) -> None:
     assert np.all(env.action_space.low <= demos.acts) and np.all(demos.acts <= env.action_space.high)
 
 
-@pytest.mark.parametrize("env_id", TASKS)
+@pytest.mark.parametrize("env_id", DEMO_RETURNS)
 def test_imperfect_demo_is_close_to_paper(env_id: str) -> None:
     manifest = _manifest(env_id)
     (imperfect_return,) = manifest["imperfect"]["returns"]
     assert manifest["paper_demo_return"] == DEMO_RETURNS[env_id]
     assert abs(imperfect_return - DEMO_RETURNS[env_id]) <= 0.15 * abs(DEMO_RETURNS[env_id])
-    assert manifest["expert"]["mean_return"] > imperfect_return
-    assert manifest["expert"]["checkpoint_step"] > manifest["imperfect"]["checkpoint_step"]
 
 
-@pytest.mark.parametrize("env_id", TASKS)
-@pytest.mark.parametrize("name", ["imperfect", "expert"])
+@pytest.mark.parametrize(("env_id", "name"), _cases(["expert"]))
+def test_expert_is_better_than_imperfect(env_id: str, name: str) -> None:
+    manifest = _manifest(env_id)
+    (imperfect_return,) = manifest["imperfect"]["returns"]
+    assert manifest[name]["mean_return"] > imperfect_return
+    assert manifest[name]["checkpoint_step"] > manifest["imperfect"]["checkpoint_step"]
+
+
+@pytest.mark.parametrize(("env_id", "name"), _cases(["imperfect", "expert"]))
 def test_replaying_shipped_policy_reproduces_demo(env_id: str, name: str) -> None:
     manifest = _manifest(env_id)
     entry = manifest[name]
