@@ -80,6 +80,15 @@ _ZOO_MUJOCO_POLICY = dict(
     log_std_init=-2, ortho_init=False, activation_fn=torch.nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256])
 )
 
+#: the MuJoCo defaults with the policy of the zoo's tuned MuJoCo entries (ReLU, 256x256, log_std_init=-2).
+#: ``train --hyperparams zoo-mujoco-policy``.
+ZOO_MUJOCO_POLICY_DEFAULTS: dict[str, Any] = dict(
+    zoo_entry="mujoco-defaults with the tuned MuJoCo entries' policy_kwargs",
+    n_envs=1,
+    n_timesteps=1_000_000,
+    policy_kwargs=_ZOO_MUJOCO_POLICY,
+)
+
 #: PPO hyperparameters, copied from rl-zoo3 2.9.2's ``hyperparams/ppo.yml``; v5 ids are not in it, so the entry of
 #: the closest id is used (named in ``zoo_entry``).
 EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
@@ -169,26 +178,16 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     # episode pays. This entry is the MuJoCo default with the policy of the zoo's tuned MuJoCo entries (ReLU,
     # 256x256, log_std_init=-2: +0.92 per step); log_std_init=-1 alone (+0.46 per step) kept the episodes but its
     # returns swung between 990 and 1380 over 275k steps.
-    "Ant-v5": dict(
-        zoo_entry="Ant-v4 (mujoco-defaults) with the tuned MuJoCo entries' policy_kwargs",
-        n_envs=1,
-        n_timesteps=2_000_000,
-        policy_kwargs=_ZOO_MUJOCO_POLICY,
-    ),
+    "Ant-v5": {
+        **ZOO_MUJOCO_POLICY_DEFAULTS,
+        "zoo_entry": "Ant-v4 (mujoco-defaults) with the tuned MuJoCo entries' policy_kwargs",
+        "n_timesteps": 2_000_000,
+    },
 }
 
 #: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
 #: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
 MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
-
-#: the MuJoCo defaults with the policy of the zoo's tuned MuJoCo entries (ReLU, 256x256, log_std_init=-2).
-#: ``train --hyperparams zoo-mujoco-policy``.
-ZOO_MUJOCO_POLICY_DEFAULTS: dict[str, Any] = dict(
-    zoo_entry="mujoco-defaults with the tuned MuJoCo entries' policy_kwargs",
-    n_envs=1,
-    n_timesteps=1_000_000,
-    policy_kwargs=_ZOO_MUJOCO_POLICY,
-)
 
 #: ``train --hyperparams`` presets other than the task's own ("tuned") entry
 HYPERPARAM_PRESETS: dict[str, dict[str, Any]] = {
