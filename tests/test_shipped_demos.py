@@ -15,8 +15,6 @@ from sb3_softconstraint.envs import make_sparse_env
 from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
-#: tasks whose demonstrations are shipped (all six)
-SHIPPED = ["InvertedDoublePendulum-v5", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
 DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file
 #: (task, file) not shipped yet, with the reason; every other (task, file) must be there
 PENDING = {
@@ -34,8 +32,7 @@ def _cases(names: list[str]) -> list[Any]:
 
 
 def test_every_task_is_listed() -> None:
-    assert sorted(SHIPPED) == sorted(DEMO_RETURNS)
-    for env_id in SHIPPED:
+    for env_id in DEMO_RETURNS:
         manifest = _manifest(env_id)
         for name in DEMO_FILES:
             pending = (env_id, name) in PENDING
