@@ -56,6 +56,8 @@ __all__ = [
     "EXPERT_HYPERPARAMS",
     "MUJOCO_DEFAULTS",
     "HYPERPARAM_PRESETS",
+    "LinearDecay",
+    "TIANSHOU_MUJOCO",
     "CheckpointEvaluator",
     "Rollout",
     "checkpoint_schedule",
@@ -189,10 +191,34 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
 #: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
 MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
 
+#: Tianshou's PPO MuJoCo benchmark settings (``examples/mujoco/mujoco_ppo.py``: 8 envs, 2048 steps per update, 10
+#: epochs of batch 64, lr 3e-4 decayed linearly to 0, vf_coef 0.25, no advantage normalisation, 64x64 tanh with
+#: orthogonal init, initial log std -0.5, observation and reward normalisation), which averaged 3258 on Ant-v3 at
+#: ~1M steps over 10 seeds. SB3's PPO does not recompute advantages between epochs as Tianshou does.
+#: ``train --hyperparams tianshou-mujoco``; the learning rate decays to 0 at ``--total-timesteps``.
+TIANSHOU_MUJOCO: dict[str, Any] = dict(
+    zoo_entry="Tianshou mujoco_ppo.py defaults",
+    n_envs=8,
+    n_timesteps=3_000_000,
+    n_steps=256,
+    batch_size=64,
+    n_epochs=10,
+    learning_rate="lin_3e-4",
+    gamma=0.99,
+    gae_lambda=0.95,
+    clip_range=0.2,
+    ent_coef=0.0,
+    vf_coef=0.25,
+    max_grad_norm=0.5,
+    normalize_advantage=False,
+    policy_kwargs=dict(log_std_init=-0.5),
+)
+
 #: ``train --hyperparams`` presets other than the task's own ("tuned") entry
 HYPERPARAM_PRESETS: dict[str, dict[str, Any]] = {
     "mujoco-defaults": MUJOCO_DEFAULTS,
     "zoo-mujoco-policy": ZOO_MUJOCO_POLICY_DEFAULTS,
+    "tianshou-mujoco": TIANSHOU_MUJOCO,
 }
 
 #: Episode seeds: checkpoint evaluation / imperfect candidates use EVAL_SEED + i, the many-pairs sets their own range
@@ -213,9 +239,26 @@ _CSV_FIELDS = [
 ]
 
 
+@dataclasses.dataclass(frozen=True)
+class LinearDecay:
+    """Learning rate ``initial * progress_remaining`` (rl-zoo3's ``lin_<value>`` schedule)."""
+
+    initial: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * progress_remaining
+
+
 def _ppo_kwargs(params: dict[str, Any]) -> dict[str, Any]:
-    """Constructor keyword arguments of PPO from a zoo entry (without the zoo-only keys)."""
-    return {k: v for k, v in params.items() if k not in ("zoo_entry", "n_envs", "n_timesteps")}
+    """Constructor keyword arguments of PPO from a zoo entry (without the zoo-only keys; ``lin_<x>`` schedules built)."""
+    kwargs = {k: v for k, v in params.items() if k not in ("zoo_entry", "n_envs", "n_timesteps")}
+    for key in ("learning_rate", "clip_range"):
+        value = kwargs.get(key)
+        if isinstance(value, str):
+            if not value.startswith("lin_"):
+                raise ValueError(f"{key}={value!r}: a schedule must be written lin_<initial value>, e.g. lin_3e-4")
+            kwargs[key] = LinearDecay(float(value[len("lin_") :]))
+    return kwargs
 
 
 def _to_json(obj: Any) -> str:

@@ -8,10 +8,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from stable_baselines3 import PPO
 
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.envs import make_sparse_env
-from sb3_softconstraint.experts import HYPERPARAM_PRESETS, checkpoint_schedule, load_policy, main, rollout
+from sb3_softconstraint.experts import (
+    HYPERPARAM_PRESETS,
+    LinearDecay,
+    _ppo_kwargs,
+    checkpoint_schedule,
+    load_policy,
+    main,
+    rollout,
+)
 
 ENV = "InvertedDoublePendulum-v5"
 
@@ -117,3 +126,25 @@ def test_record_writes_replayable_demos(trained_run: Path, tmp_path: Path) -> No
 def test_record_unknown_checkpoint_step(trained_run: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a checkpoint.*1024, 2048"):
         _record(trained_run, tmp_path, "--checkpoint-step", "999", "--n-pairs", "0")
+
+
+def test_linear_schedule_preset_decays_the_learning_rate(tmp_path: Path) -> None:
+    """tianshou-mujoco: lr 3e-4 decayed linearly to 0 at --total-timesteps (8 envs x 256 steps = 2048 per update)."""
+    run_dir = tmp_path / "run"
+    main(
+        ["train", "--env", ENV, "--hyperparams", "tianshou-mujoco", "--total-timesteps", "4096", "--early-until", "0"]
+        + ["--freq", "2048", "--n-eval-episodes", "1", "--run-dir", str(run_dir)]
+    )
+    # checkpoints are taken at the end of a rollout, before its update: the one at 4096 holds the rate of the
+    # first update, which ran at progress_remaining = 1 - 2048 / 4096
+    model = PPO.load(run_dir / "ckpt_4096.zip", device="cpu")
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(3e-4 * 0.5)
+    assert model.lr_schedule(0.25) == pytest.approx(7.5e-5)
+    assert model.n_envs == 8 and not model.normalize_advantage
+    assert json.loads((run_dir / "config.json").read_text())["hyperparams"]["learning_rate"] == "lin_3e-4"
+
+
+def test_schedule_strings_other_than_linear_are_refused() -> None:
+    assert _ppo_kwargs({"learning_rate": "lin_1e-3"})["learning_rate"] == LinearDecay(1e-3)
+    with pytest.raises(ValueError, match="lin_<initial value>"):
+        _ppo_kwargs({"learning_rate": "exp_1e-3"})
