@@ -22,6 +22,7 @@ import argparse
 import csv
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -132,7 +133,9 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
         for seed in args.seeds:
             if args.preset == "table1":
                 overrides = dict(item.split(":", 1) for item in args.params)
-                variant = ",".join(f"{key}={value}" for key, value in overrides.items()) or "default"
+                variant = getattr(args, "variant", None) or ",".join(f"{k}={v}" for k, v in overrides.items()) or "default"
+                if not _VARIANT_NAME.fullmatch(variant):
+                    raise ValueError(f"variant {variant!r} names run folders: use --variant NAME (letters, digits, ._=,:+-)")
                 parsed = {key: _literal(value) for key, value in overrides.items()}
                 specs += [RunSpec(algo, env, seed, args.budget, variant, parsed) for algo in args.algos]
             elif args.preset == "tolerance":
@@ -150,6 +153,10 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
                     for algo in ("softcon", "pretrain", "pofd"):  # the methods of paper Fig. 3
                         specs.append(RunSpec(algo, env, seed, args.budget, f"{args.preset}={value:g}", {"demos": str(demos)}))
     return specs
+
+
+#: characters a variant may have: it is part of every run folder's name
+_VARIANT_NAME = re.compile(r"[A-Za-z0-9._=,:+-]+")
 
 
 def _literal(text: str) -> Any:
@@ -393,6 +400,7 @@ def main(argv: list[str] | None = None) -> None:
     run_parser.add_argument(
         "--params", nargs="*", default=[], help="hyperparameter overrides key:value for every run (a variant of its own)"
     )
+    run_parser.add_argument("--variant", default=None, help="name of the --params variant (default: the overrides joined)")
     run_parser.add_argument("--workers", type=int, default=2, help="training processes at a time (one core each)")
     run_parser.add_argument("--eval-freq", type=int, default=0, help="zoo evaluation period (default: budget / 20)")
     run_parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per periodic evaluation")

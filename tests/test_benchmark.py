@@ -25,6 +25,10 @@ def test_table1_specs_cover_every_method_seed_and_task(tmp_path):
     overridden = build_specs(spec_args(tmp_path, algos=["softcon"], params=["tolerance:0.5", "tolerance_scale:initial"]))
     assert overridden[0].params == {"tolerance": 0.5, "tolerance_scale": "initial"}
     assert overridden[0].variant == "tolerance=0.5,tolerance_scale=initial"
+    named = build_specs(spec_args(tmp_path, algos=["softcon"], params=["policy_kwargs:dict(net_arch=[64])"], variant="small"))
+    assert named[0].variant == "small" and named[0].params == {"policy_kwargs": "dict(net_arch=[64])"}
+    with pytest.raises(ValueError, match="--variant NAME"):
+        build_specs(spec_args(tmp_path, algos=["softcon"], params=["policy_kwargs:dict(net_arch=[64])"]))
 
 
 def test_ablation_presets_follow_the_paper(tmp_path):
