@@ -179,7 +179,8 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     # reward (-1.03 per step for random actions, 101-step episodes; `ant_reward_per_std.py` there), so ending the
     # episode pays. This entry is the MuJoCo default with the policy of the zoo's tuned MuJoCo entries (ReLU,
     # 256x256, log_std_init=-2: +0.92 per step); log_std_init=-1 alone (+0.46 per step) kept the episodes but its
-    # returns swung between 990 and 1380 over 275k steps.
+    # returns swung between 990 and 1380 over 275k steps; Tianshou's settings (TIANSHOU_MUJOCO) peaked at 1652 at 700k
+    # and sank to 338 by 1.25M.
     "Ant-v5": {
         **ZOO_MUJOCO_POLICY_DEFAULTS,
         "zoo_entry": "Ant-v4 (mujoco-defaults) with the tuned MuJoCo entries' policy_kwargs",
