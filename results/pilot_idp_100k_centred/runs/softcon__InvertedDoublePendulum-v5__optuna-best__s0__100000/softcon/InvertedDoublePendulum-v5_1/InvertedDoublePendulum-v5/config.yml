@@ -1,0 +1,48 @@
+!!python/object/apply:collections.OrderedDict
+- - - bandwidth
+    - 2.0
+  - - batch_size
+    - 64
+  - - callback
+    - sb3_softconstraint.envs.SparseReturnLogger
+  - - cg_damping
+    - 0.1
+  - - cg_max_steps
+    - 16
+  - - cost_critic_net_arch
+    - - 64
+      - 64
+  - - cost_gae_lambda
+    - 0.9832619845547939
+  - - demos
+    - demos/InvertedDoublePendulum-v5/imperfect.npz
+  - - env_wrapper
+    - sb3_softconstraint.envs.SparseReward
+  - - gae_lambda
+    - 0.9956882899413145
+  - - gamma
+    - 0.9968874382909099
+  - - learning_rate
+    - 9.437183529913972e-05
+  - - n_critic_updates
+    - 21
+  - - n_envs
+    - 2
+  - - n_steps
+    - 1024
+  - - n_timesteps
+    - 500000.0
+  - - normalize
+    - true
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch={'pi':[64,64],'vf':[64,64]},activation_fn=nn.Tanh)
+  - - target_kl
+    - 0.060749960734256966
+  - - tolerance
+    - 0.9062263471261948
+  - - tolerance_growth
+    - 0.0024973286104060573
+  - - tolerance_scale
+    - initial
