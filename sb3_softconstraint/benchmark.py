@@ -209,15 +209,43 @@ def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[s
             "lengths": list(map(int, lengths))}  # fmt: skip
 
 
+class RunInProgress(RuntimeError):
+    """The run's folder belongs to a live process (another ``benchmark run`` on the same ``--out``)."""
+
+
+#: written into a run's folder while a process works on it: {"pid": ...}
+OWNER_FILE = "running.json"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
 def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_episodes: int) -> dict[str, Any]:
-    """Run one spec unless its ``final_eval.json`` exists; a half-written folder is wiped and rerun."""
+    """Run one spec unless its ``final_eval.json`` exists; a half-written folder is wiped and rerun.
+
+    A folder whose ``running.json`` names a live process on this machine is left alone (:class:`RunInProgress`),
+    so two invocations sharing ``--out`` never wipe each other's runs; a dead owner means an interrupted run.
+    """
     folder = out / "runs" / spec.run_id
     marker = folder / "final_eval.json"
     if marker.exists():
         return json.loads(marker.read_text())
+    owner = folder / OWNER_FILE
+    if owner.exists():
+        pid = int(json.loads(owner.read_text())["pid"])
+        if pid != os.getpid() and _alive(pid):
+            raise RunInProgress(f"{spec.run_id} is being run by process {pid}; left to it")
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
+    owner.write_text(json.dumps({"pid": os.getpid()}) + "\n")
     command = train_command(spec, folder, eval_freq, eval_episodes)
     (folder / "command.txt").write_text(" ".join(command) + "\n")
     start = time.perf_counter()
@@ -231,6 +259,7 @@ def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_
               "final_episodes": final_episodes, "final_mean": evaluation["mean"], "final_std": evaluation["std"],
               "final_returns": evaluation["returns"]}  # fmt: skip
     marker.write_text(json.dumps(record, indent=2) + "\n")
+    owner.unlink()
     return record
 
 
@@ -246,6 +275,8 @@ def run(args: argparse.Namespace) -> None:
         try:
             record = execute(spec, out, eval_freq, args.eval_episodes, args.final_episodes)
             print(f"done {spec.run_id}: {record['final_mean']:.1f} +- {record['final_std']:.1f}", flush=True)
+        except RunInProgress as busy:
+            print(f"skipped: {busy}", flush=True)
         except Exception as error:  # one failed run must not stop the others
             print(f"FAILED {spec.run_id}: {error}", flush=True)
 

@@ -2,6 +2,9 @@
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -68,6 +71,38 @@ def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, mon
     with pytest.raises(RuntimeError, match="failed"):
         execute(interrupted, tmp_path, 500, 1, 1)
     assert not stale.exists() and calls and "--algo" in calls[0] and "ppo" in calls[0]
+
+
+def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
+    spec = RunSpec("penalty", "Hopper-v5", 0, 1000)
+    folder = tmp_path / "runs" / spec.run_id
+    folder.mkdir(parents=True)
+    (folder / "progress.txt").write_text("written by the other invocation")
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (folder / benchmark.OWNER_FILE).write_text(json.dumps({"pid": other.pid}))
+        monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("started a run someone else owns"))
+        with pytest.raises(benchmark.RunInProgress, match=f"process {other.pid}"):
+            execute(spec, tmp_path, 500, 1, 1)
+        assert (folder / "progress.txt").exists()
+    finally:
+        other.kill()
+        other.wait()
+
+    # the owner died (a killed invocation): the folder is an interrupted run, wiped and rerun under our pid
+    owners = []
+
+    class Failed:
+        returncode = 1
+
+    def fake_run(command, **kwargs):
+        owners.append(json.loads((folder / benchmark.OWNER_FILE).read_text())["pid"])
+        return Failed()
+
+    monkeypatch.setattr(benchmark.subprocess, "run", fake_run)
+    with pytest.raises(RuntimeError, match="failed"):
+        execute(spec, tmp_path, 500, 1, 1)
+    assert not (folder / "progress.txt").exists() and owners == [os.getpid()]
 
 
 def test_report_puts_the_paper_beside_ours(tmp_path):
