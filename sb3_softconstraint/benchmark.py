@@ -127,13 +127,17 @@ def derived_demos(out: Path, env: str, kind: str, value: float, seed: int) -> Pa
     return path
 
 
+#: characters a variant may have: it is part of every run folder's name
+_VARIANT_NAME = re.compile(r"[A-Za-z0-9._=,:+-]+")
+
+
 def build_specs(args: argparse.Namespace) -> list[RunSpec]:
     specs: list[RunSpec] = []
     for env in args.envs:
         for seed in args.seeds:
             if args.preset == "table1":
                 overrides = dict(item.split(":", 1) for item in args.params)
-                variant = getattr(args, "variant", None) or ",".join(f"{k}={v}" for k, v in overrides.items()) or "default"
+                variant = args.variant or ",".join(f"{k}={v}" for k, v in overrides.items()) or "default"
                 if not _VARIANT_NAME.fullmatch(variant):
                     raise ValueError(f"variant {variant!r} names run folders: use --variant NAME (letters, digits, ._=,:+-)")
                 parsed = {key: _literal(value) for key, value in overrides.items()}
@@ -153,10 +157,6 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
                     for algo in ("softcon", "pretrain", "pofd"):  # the methods of paper Fig. 3
                         specs.append(RunSpec(algo, env, seed, args.budget, f"{args.preset}={value:g}", {"demos": str(demos)}))
     return specs
-
-
-#: characters a variant may have: it is part of every run folder's name
-_VARIANT_NAME = re.compile(r"[A-Za-z0-9._=,:+-]+")
 
 
 def _literal(text: str) -> Any:
@@ -248,18 +248,20 @@ def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_
     owner.write_text(json.dumps({"pid": os.getpid()}) + "\n")
     command = train_command(spec, folder, eval_freq, eval_episodes)
     (folder / "command.txt").write_text(" ".join(command) + "\n")
-    start = time.perf_counter()
-    with open(folder / "train.log", "w") as log:
-        result = subprocess.run(command, cwd=PROJECT_ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
-    wall = time.perf_counter() - start
-    if result.returncode != 0:
-        raise RuntimeError(f"{spec.run_id} failed (exit {result.returncode}); see {folder / 'train.log'}")
-    evaluation = final_evaluation(spec, zoo_run_folder(folder, spec), final_episodes)
-    record = {**asdict(spec), "run_id": spec.run_id, "train_wall_s": wall, "steps_per_s": spec.budget / wall,
-              "final_episodes": final_episodes, "final_mean": evaluation["mean"], "final_std": evaluation["std"],
-              "final_returns": evaluation["returns"]}  # fmt: skip
-    marker.write_text(json.dumps(record, indent=2) + "\n")
-    owner.unlink()
+    try:
+        start = time.perf_counter()
+        with open(folder / "train.log", "w") as log:
+            result = subprocess.run(command, cwd=PROJECT_ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
+        wall = time.perf_counter() - start
+        if result.returncode != 0:
+            raise RuntimeError(f"{spec.run_id} failed (exit {result.returncode}); see {folder / 'train.log'}")
+        evaluation = final_evaluation(spec, zoo_run_folder(folder, spec), final_episodes)
+        record = {**asdict(spec), "run_id": spec.run_id, "train_wall_s": wall, "steps_per_s": spec.budget / wall,
+                  "final_episodes": final_episodes, "final_mean": evaluation["mean"], "final_std": evaluation["std"],
+                  "final_returns": evaluation["returns"]}  # fmt: skip
+        marker.write_text(json.dumps(record, indent=2) + "\n")
+    finally:  # finished or failed, the folder is nobody's now: a failed one is rerun by the next invocation
+        owner.unlink(missing_ok=True)
     return record
 
 

@@ -16,7 +16,7 @@ from sb3_softconstraint.benchmark import PAPER_TABLE1, RunSpec, build_specs, exe
 def spec_args(tmp_path, **overrides) -> argparse.Namespace:
     defaults = dict(
         preset="table1", algos=benchmark.TABLE1_ALGOS, envs=["InvertedDoublePendulum-v5"], seeds=[0, 1], budget=1000,
-        params=[], out=str(tmp_path),
+        params=[], variant=None, out=str(tmp_path),
     )  # fmt: skip
     return argparse.Namespace(**{**defaults, **overrides})
 
