@@ -242,7 +242,11 @@ _CSV_FIELDS = [
 
 @dataclasses.dataclass(frozen=True)
 class LinearDecay:
-    """Learning rate ``initial * progress_remaining`` (rl-zoo3's ``lin_<value>`` schedule)."""
+    """Learning rate ``initial * progress_remaining`` (rl-zoo3's ``lin_<value>`` schedule).
+
+    SB3's ``LinearSchedule(initial, 0.0, 1.0)`` is the same but only exists from SB3 2.7 (setup.cfg allows 2.4), and
+    rl-zoo3's ``linear_schedule`` is in the optional ``zoo`` extra.
+    """
 
     initial: float
 
