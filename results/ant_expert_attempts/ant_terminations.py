@@ -10,9 +10,8 @@ Run from the repository root, for checkpoints of ``experts train`` run folders::
 import sys
 
 import gymnasium as gym
-import numpy as np
 
-from sb3_softconstraint.experts import load_policy
+from sb3_softconstraint.experts import load_policy, rollout
 
 N_EPISODES = 5
 FIRST_SEED = 10000
@@ -25,21 +24,14 @@ def describe(run_dir: str, step: int) -> None:
     print(f"{run_dir} step {step} (healthy z range {low}..{high})")
     print("seed  length  return  end  z_at_end  z_max  z_min  forward_m_per_s")
     for seed in range(FIRST_SEED, FIRST_SEED + N_EPISODES):
-        obs, _ = env.reset(seed=seed)
-        heights, total, length = [], 0.0, 0
-        terminated = truncated = False
-        while not (terminated or truncated):
-            scaled = obs[None] if normalizer is None else normalizer.normalize_obs(obs[None])
-            action, _ = model.predict(scaled, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action[0])
-            total += float(reward)
-            length += 1
-            heights.append(float(env.unwrapped.data.qpos[2]))
-        end = "truncated" if truncated and not terminated else ("z>max" if heights[-1] > high else "z<min")
-        speed = env.unwrapped.data.qpos[0] / (length * env.unwrapped.dt)
-        print(f"{seed}  {length}  {total:.1f}  {end}  {heights[-1]:.3f}  {max(heights):.3f}  {min(heights):.3f}  {speed:.2f}")
+        episode = rollout(model, normalizer, env, seed)
+        # torso height: obs[0] of Ant-v5 before each step, qpos[2] after the last one (the env stays at the end)
+        heights = [*episode.obs[1:, 0].tolist(), float(env.unwrapped.data.qpos[2])]
+        end = "z>max" if heights[-1] > high else ("z<min" if heights[-1] < low else "truncated")
+        speed = env.unwrapped.data.qpos[0] / (len(episode) * env.unwrapped.dt)
+        print(f"{seed}  {len(episode)}  {episode.episode_return:.1f}  {end}  {heights[-1]:.3f}  {max(heights):.3f}  "
+              f"{min(heights):.3f}  {speed:.2f}")
     print()
-
 
 if __name__ == "__main__":
     pairs = sys.argv[1:]
