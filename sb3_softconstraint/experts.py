@@ -447,6 +447,10 @@ def train(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)
     env_id = args.env
     params = EXPERT_HYPERPARAMS[env_id] if args.hyperparams == "tuned" else HYPERPARAM_PRESETS[args.hyperparams]
+    if args.gamma is not None:
+        if args.resume:
+            raise ValueError("--gamma only applies to a new run: a resumed run keeps the discount it was trained with")
+        params = {**params, "gamma": args.gamma}
     total = args.total_timesteps or params["n_timesteps"]
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -648,6 +652,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_train.add_argument("--n-eval-episodes", type=int, default=5)
     p_train.add_argument("--hyperparams", choices=["tuned", *HYPERPARAM_PRESETS], default="tuned", help="zoo entry to use")
     p_train.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --run-dir")
+    p_train.add_argument("--gamma", type=float, default=None, help="discount of a new run instead of the entry's")
     p_train.set_defaults(func=train)
     p_rec = sub.add_parser("record", help="record demonstrations from a trained run")
     p_rec.add_argument("--env", required=True, choices=sorted(EXPERT_HYPERPARAMS))

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.envs import make_sparse_env
@@ -133,7 +135,7 @@ def test_linear_schedule_preset_decays_the_learning_rate(tmp_path: Path) -> None
     run_dir = tmp_path / "run"
     main(
         ["train", "--env", ENV, "--hyperparams", "tianshou-mujoco", "--total-timesteps", "4096", "--early-until", "0"]
-        + ["--freq", "2048", "--n-eval-episodes", "1", "--run-dir", str(run_dir)]
+        + ["--freq", "2048", "--n-eval-episodes", "1", "--run-dir", str(run_dir), "--gamma", "0.995"]
     )
     # checkpoints are taken at the end of a rollout, before its update: the one at 4096 holds the rate of the
     # first update, which ran at progress_remaining = 1 - 2048 / 4096
@@ -141,7 +143,13 @@ def test_linear_schedule_preset_decays_the_learning_rate(tmp_path: Path) -> None
     assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(3e-4 * 0.5)
     assert model.lr_schedule(0.25) == pytest.approx(7.5e-5)
     assert model.n_envs == 8 and not model.normalize_advantage
-    assert json.loads((run_dir / "config.json").read_text())["hyperparams"]["learning_rate"] == "lin_3e-4"
+    hyperparams = json.loads((run_dir / "config.json").read_text())["hyperparams"]
+    assert hyperparams["learning_rate"] == "lin_3e-4" and hyperparams["gamma"] == 0.995
+    # --gamma replaces the preset's 0.99 in PPO's returns and in VecNormalize's reward scaling
+    assert model.gamma == 0.995
+    assert VecNormalize.load(str(run_dir / "ckpt_4096_vecnormalize.pkl"), make_vec_env(ENV)).gamma == 0.995
+    with pytest.raises(ValueError, match="--gamma only applies to a new run"):
+        main(["train", "--env", ENV, "--run-dir", str(run_dir), "--resume", "--gamma", "0.99"])
 
 
 def test_schedule_strings_other_than_linear_are_refused() -> None:
