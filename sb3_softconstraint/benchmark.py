@@ -19,6 +19,7 @@ learning-curve PNG per task from the zoo's ``evaluations.npz``.
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -27,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,6 +37,11 @@ from typing import Any
 import numpy as np
 
 from sb3_softconstraint.common.guided import PROJECT_ROOT
+
+try:
+    import fcntl
+except ImportError:  # Windows: only the pid in running.json guards a run
+    fcntl = None  # type: ignore[assignment]
 from sb3_softconstraint.zoo import ALGORITHMS
 
 DEMO_ROOT = PROJECT_ROOT / "demos"
@@ -227,16 +234,61 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@contextlib.contextmanager
+def _exclusive(lock_path: Path) -> Iterator[bool]:
+    """Hold an exclusive ``flock`` on ``lock_path`` for the block (True), or yield False if another holder has it.
+
+    The kernel drops the lock when its process dies, so a killed invocation leaves no stale claim. The file is
+    removed on release; a process that opened it just before is told apart by its inode and tries again.
+    """
+    if fcntl is None:
+        yield True
+        return
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        handle = open(lock_path, "a")  # noqa: SIM115 (held across the yield, closed below)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            yield False
+            return
+        try:
+            current = os.stat(lock_path).st_ino == os.fstat(handle.fileno()).st_ino
+        except FileNotFoundError:
+            current = False
+        if current:
+            break
+        handle.close()
+    try:
+        yield True
+    finally:
+        lock_path.unlink(missing_ok=True)
+        handle.close()
+
+
 def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_episodes: int) -> dict[str, Any]:
     """Run one spec unless its ``final_eval.json`` exists; a half-written folder is wiped and rerun.
 
-    A folder whose ``running.json`` names a live process on this machine is left alone (:class:`RunInProgress`),
-    so two invocations sharing ``--out`` never wipe each other's runs; a dead owner means an interrupted run.
+    A run is claimed with a lock on ``runs/<run_id>.lock`` held while it trains, so two invocations sharing
+    ``--out`` never take or wipe each other's runs, even when started in the same instant. The folder's
+    ``running.json`` names the owner; one naming a live process (an older invocation without the lock) is also
+    left alone (:class:`RunInProgress`), and a dead owner means an interrupted run.
     """
     folder = out / "runs" / spec.run_id
     marker = folder / "final_eval.json"
     if marker.exists():
         return json.loads(marker.read_text())
+    with _exclusive(out / "runs" / f"{spec.run_id}.lock") as claimed:
+        if not claimed:
+            raise RunInProgress(f"{spec.run_id} is locked by another invocation; left to it")
+        if marker.exists():  # finished while we waited for the lock
+            return json.loads(marker.read_text())
+        return _execute_claimed(spec, folder, eval_freq, eval_episodes, final_episodes)
+
+
+def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes: int, final_episodes: int) -> dict[str, Any]:
+    marker = folder / "final_eval.json"
     owner = folder / OWNER_FILE
     if owner.exists():
         pid = int(json.loads(owner.read_text())["pid"])

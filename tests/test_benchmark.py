@@ -105,6 +105,43 @@ def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
     assert not (folder / "progress.txt").exists() and owners == [os.getpid()]
 
 
+def test_a_run_locked_by_another_process_is_left_alone_and_the_lock_goes_with_the_run(tmp_path, monkeypatch):
+    """The claim is a flock, not only a pid file: a holder that has not written running.json yet still wins."""
+    pytest.importorskip("fcntl")
+    spec = RunSpec("pofd", "Hopper-v5", 2, 1000)
+    lock = tmp_path / "runs" / f"{spec.run_id}.lock"
+    lock.parent.mkdir(parents=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", f"import fcntl, sys, time; f = open({str(lock)!r}, 'a'); fcntl.flock(f, fcntl.LOCK_EX); "
+         "print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("started a locked run"))
+        with pytest.raises(benchmark.RunInProgress, match="locked by another invocation"):
+            execute(spec, tmp_path, 500, 1, 1)
+        assert not (tmp_path / "runs" / spec.run_id).exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+    # the holder was killed: the kernel released its lock, so the run is ours; the lock file goes when we finish
+    seen = []
+
+    class Failed:
+        returncode = 1
+
+    def fake_run(command, **kwargs):
+        seen.append(lock.exists())
+        return Failed()
+
+    monkeypatch.setattr(benchmark.subprocess, "run", fake_run)
+    with pytest.raises(RuntimeError, match="failed"):
+        execute(spec, tmp_path, 500, 1, 1)
+    assert seen == [True] and not lock.exists()
+
+
 def test_report_puts_the_paper_beside_ours(tmp_path):
     rng = np.random.default_rng(0)
     for algo in ("softcon", "ppo"):
