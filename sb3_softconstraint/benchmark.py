@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -387,6 +388,34 @@ def write_table(records: list[dict[str, Any]], out: Path) -> None:
     (out / "table.md").write_text("\n".join(lines) + "\n")
 
 
+def _short(value: float) -> str:
+    return f"{value:.1f}" if abs(value) < 100 else f"{value:.0f}"
+
+
+def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
+    """``seeds.md``: every run's final return by seed, per task, budget and variant, best mean first."""
+    groups: dict[tuple[str, int, str], dict[str, dict[int, float]]] = {}
+    for record in records:
+        key = (record["env"], record["budget"], record["variant"])
+        groups.setdefault(key, {}).setdefault(record["algo"], {})[int(record["seed"])] = float(record["final_mean"])
+    lines = []
+    for (env, budget, variant), methods in sorted(groups.items()):
+        seeds = sorted({seed for finals in methods.values() for seed in finals})
+        lines += [f"### {env}, {budget:,} steps, {variant}", ""]
+        lines.append("| method | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean +- std (runs) | paper Table 1 |")
+        lines.append("|---|" + "---|" * len(seeds) + "---|---|")
+        for algo, finals in sorted(methods.items(), key=lambda item: -np.mean(list(item[1].values()))):
+            values = np.array(list(finals.values()))
+            paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
+            cells = " | ".join(_short(finals[seed]) if seed in finals else "-" for seed in seeds)
+            lines.append(
+                f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {_short(values.mean())} +- {_short(values.std())} "
+                f"({len(values)}) | {f'{paper[0]:.2f} +- {paper[1]:.2f}' if paper else '-'} |"
+            )
+        lines.append("")
+    (out / "seeds.md").write_text("\n".join(lines))
+
+
 def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
     """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
     from rliable import library as rly
@@ -408,7 +437,13 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         scores[algo] = np.array([values[:n_seeds] for values in per_env]).T  # (runs, tasks)
     if not scores:
         return
-    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    # a fixed bootstrap seed: rerunning report on the same runs gives the same intervals (rliable hands the
+    # RandomState to arch, whose newer versions warn that they prefer a Generator; the result is the same)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        point, intervals = rly.get_interval_estimates(
+            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000, random_state=np.random.RandomState(0)
+        )
     result = {algo: {"iqm": float(point[algo][0]), "ci95": [float(intervals[algo][0][0]), float(intervals[algo][1][0])],
                      "runs_per_task": int(scores[algo].shape[0])} for algo in scores}  # fmt: skip
     (out / "iqm.json").write_text(json.dumps({"tasks": envs, "normalisation": "(R - random) / (demo - random)",
@@ -468,6 +503,7 @@ def report(args: argparse.Namespace) -> None:
         writer.writeheader()
         writer.writerows(records)
     write_table(records, out)
+    write_seed_table(records, out)
     write_iqm(records, out)
     write_curves(records, out)
     print((out / "table.md").read_text())

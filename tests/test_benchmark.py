@@ -145,7 +145,7 @@ def test_a_run_locked_by_another_process_is_left_alone_and_the_lock_goes_with_th
 def test_report_puts_the_paper_beside_ours(tmp_path):
     rng = np.random.default_rng(0)
     for algo in ("softcon", "ppo"):
-        for seed in (0, 1, 2):
+        for seed in (0, 1, 2) if algo == "softcon" else (0, 2):
             spec = RunSpec(algo, "InvertedDoublePendulum-v5", seed, 1000)
             folder = tmp_path / "runs" / spec.run_id
             run_folder = zoo_run_folder(folder, spec)
@@ -160,9 +160,18 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert "9331.40 +- 5.95" in table and "302.77 +- 37.09" in table  # the paper's Table 1 numbers
     assert f"{np.mean([2000, 2001, 2002]):.2f} +- {np.std([2000, 2001, 2002]):.2f}" in table
     rows = (tmp_path / "runs.csv").read_text().splitlines()
-    assert len(rows) == 1 + 6
+    assert len(rows) == 1 + 5
+    # seeds.md: one column per seed, "-" where a method lacks one, best mean first
+    seeds = (tmp_path / "seeds.md").read_text().splitlines()
+    assert seeds[0] == "### InvertedDoublePendulum-v5, 1,000 steps, default"
+    assert seeds[2] == "| method | seed 0 | seed 1 | seed 2 | mean +- std (runs) | paper Table 1 |"
+    assert seeds[4] == "| Ours (SoftConstraintTRPO) | 2000 | 2001 | 2002 | 2001 +- 0.8 (3) | 9331.40 +- 5.95 |"
+    assert seeds[5] == "| PPO | 1000 | - | 1002 | 1001 +- 1.0 (2) | 302.77 +- 37.09 |"
     iqm = json.loads((tmp_path / "iqm.json").read_text())["methods"]
     assert iqm["softcon"]["iqm"] > iqm["ppo"]["iqm"]
     low, high = iqm["softcon"]["ci95"]
     assert low <= iqm["softcon"]["iqm"] <= high
     assert (tmp_path / "curves_InvertedDoublePendulum-v5.png").stat().st_size > 1000
+    first = (tmp_path / "iqm.json").read_text()
+    report(argparse.Namespace(out=str(tmp_path)))
+    assert (tmp_path / "iqm.json").read_text() == first  # the bootstrap is seeded: a rerun reproduces the intervals
