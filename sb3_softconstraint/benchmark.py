@@ -28,7 +28,6 @@ import shutil
 import subprocess
 import sys
 import time
-import warnings
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -437,13 +436,7 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         scores[algo] = np.array([values[:n_seeds] for values in per_env]).T  # (runs, tasks)
     if not scores:
         return
-    # a fixed bootstrap seed: rerunning report on the same runs gives the same intervals (rliable hands the
-    # RandomState to arch, whose newer versions warn that they prefer a Generator; the result is the same)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-        point, intervals = rly.get_interval_estimates(
-            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000, random_state=np.random.RandomState(0)
-        )
+    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
     result = {algo: {"iqm": float(point[algo][0]), "ci95": [float(intervals[algo][0][0]), float(intervals[algo][1][0])],
                      "runs_per_task": int(scores[algo].shape[0])} for algo in scores}  # fmt: skip
     (out / "iqm.json").write_text(json.dumps({"tasks": envs, "normalisation": "(R - random) / (demo - random)",
