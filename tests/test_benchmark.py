@@ -174,4 +174,5 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert (tmp_path / "curves_InvertedDoublePendulum-v5.png").stat().st_size > 1000
     first = (tmp_path / "iqm.json").read_text()
     report(argparse.Namespace(out=str(tmp_path)))
-    assert (tmp_path / "iqm.json").read_text() == first  # rliable's bootstrap is seeded by default: a rerun reproduces the intervals
+    # rliable's bootstrap is seeded by default: a rerun of report reproduces the intervals
+    assert (tmp_path / "iqm.json").read_text() == first
