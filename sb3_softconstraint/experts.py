@@ -46,6 +46,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.demos import Demonstrations
@@ -57,6 +58,7 @@ __all__ = [
     "MUJOCO_DEFAULTS",
     "HYPERPARAM_PRESETS",
     "LinearDecay",
+    "ObservationPrefix",
     "TIANSHOU_MUJOCO",
     "CheckpointEvaluator",
     "Rollout",
@@ -252,6 +254,25 @@ class LinearDecay:
 
     def __call__(self, progress_remaining: float) -> float:
         return self.initial * progress_remaining
+
+
+class ObservationPrefix(BaseFeaturesExtractor):
+    """Features = the first ``size`` entries of a flat observation (``train --policy-obs-dims``).
+
+    Ant-v5's observation is its 27 positions and velocities followed by 78 clipped contact forces; with
+    ``size=27`` the policy and value function see what Ant-v4's default observation holds, while the recorded
+    demos keep the task's full observation.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, size: int):
+        if len(observation_space.shape) != 1 or not 0 < size <= observation_space.shape[0]:
+            raise ValueError(f"--policy-obs-dims {size}: needs a flat observation of at least that many entries, "
+                             f"got shape {observation_space.shape}")  # fmt: skip
+        super().__init__(observation_space, features_dim=size)
+        self.size = size
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return observations[:, : self.size]
 
 
 def _ppo_kwargs(params: dict[str, Any]) -> dict[str, Any]:
@@ -451,6 +472,12 @@ def train(args: argparse.Namespace) -> None:
         if args.resume:
             raise ValueError("--gamma only applies to a new run: a resumed run keeps the discount it was trained with")
         params = {**params, "gamma": args.gamma}
+    if args.policy_obs_dims is not None:
+        if args.resume:
+            raise ValueError("--policy-obs-dims only applies to a new run: a resumed run keeps its policy's inputs")
+        policy_kwargs = {**params.get("policy_kwargs", {}), "features_extractor_class": ObservationPrefix,
+                         "features_extractor_kwargs": {"size": args.policy_obs_dims}}  # fmt: skip
+        params = {**params, "policy_kwargs": policy_kwargs}
     total = args.total_timesteps or params["n_timesteps"]
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -653,6 +680,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_train.add_argument("--hyperparams", choices=["tuned", *HYPERPARAM_PRESETS], default="tuned", help="zoo entry to use")
     p_train.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --run-dir")
     p_train.add_argument("--gamma", type=float, default=None, help="discount of a new run instead of the entry's")
+    p_train.add_argument(
+        "--policy-obs-dims", type=int, default=None, help="the policy reads only the first N observation entries"
+    )
     p_train.set_defaults(func=train)
     p_rec = sub.add_parser("record", help="record demonstrations from a trained run")
     p_rec.add_argument("--env", required=True, choices=sorted(EXPERT_HYPERPARAMS))

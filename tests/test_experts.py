@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
@@ -17,6 +18,7 @@ from sb3_softconstraint.envs import make_sparse_env
 from sb3_softconstraint.experts import (
     HYPERPARAM_PRESETS,
     LinearDecay,
+    ObservationPrefix,
     _ppo_kwargs,
     checkpoint_schedule,
     load_policy,
@@ -156,3 +158,26 @@ def test_schedule_strings_other_than_linear_are_refused() -> None:
     assert _ppo_kwargs({"learning_rate": "lin_1e-3"})["learning_rate"] == LinearDecay(1e-3)
     with pytest.raises(ValueError, match="lin_<initial value>"):
         _ppo_kwargs({"learning_rate": "exp_1e-3"})
+
+
+def test_policy_obs_dims_makes_the_policy_ignore_the_later_entries(tmp_path: Path) -> None:
+    """--policy-obs-dims 5 on IDP (9 entries): action and value depend on the first 5 only, and survive a reload."""
+    run_dir = tmp_path / "run"
+    _train(run_dir, 1024, "--policy-obs-dims", "5")
+    model = PPO.load(run_dir / "ckpt_1024.zip", device="cpu")
+    assert isinstance(model.policy.features_extractor, ObservationPrefix) and model.policy.features_extractor.features_dim == 5
+    obs = np.random.default_rng(0).normal(size=(4, 9)).astype(np.float32)
+    changed = obs.copy()
+    changed[:, 5:] += 3.0
+    changed_head = obs.copy()
+    changed_head[:, 4] += 3.0
+    with torch.no_grad():
+        values = [model.policy.predict_values(torch.as_tensor(o)) for o in (obs, changed, changed_head)]
+    actions = [model.predict(o, deterministic=True)[0] for o in (obs, changed, changed_head)]
+    np.testing.assert_array_equal(actions[0], actions[1])
+    torch.testing.assert_close(values[0], values[1])
+    assert not np.allclose(actions[0], actions[2])  # the kept entries still matter
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["hyperparams"]["policy_kwargs"]["features_extractor_class"].endswith("experts.ObservationPrefix")
+    with pytest.raises(ValueError, match="--policy-obs-dims 12"):
+        _train(tmp_path / "too_many", 1024, "--policy-obs-dims", "12")
