@@ -392,34 +392,49 @@ def _short(value: float) -> str:
 
 
 def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
-    """``seeds.md``: every run's final return by seed, per task, budget and variant, best mean first."""
+    """``seeds.md``: every run's final return by seed per task, budget and variant (best mean first), with the IQM of
+    the demo-normalised return on that task alone."""
     groups: dict[tuple[str, int, str], dict[str, dict[int, float]]] = {}
     for record in records:
         key = (record["env"], record["budget"], record["variant"])
         groups.setdefault(key, {}).setdefault(record["algo"], {})[int(record["seed"])] = float(record["final_mean"])
+    randoms, demos = random_returns(), demo_returns()
     lines = []
     for (env, budget, variant), methods in sorted(groups.items()):
         seeds = sorted({seed for finals in methods.values() for seed in finals})
+        iqm: dict[str, tuple[float, float, float]] = {}
+        if env in demos:  # this task alone, normalised as in iqm.md
+            low = randoms.get(env, 0.0)
+            iqm = iqm_intervals({algo: (np.array([list(finals.values())]).T - low) / (demos[env] - low)
+                                 for algo, finals in sorted(methods.items())})  # fmt: skip
         lines += [f"### {env}, {budget:,} steps, {variant}", ""]
-        lines.append("| method | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean +- std (runs) | paper Table 1 |")
-        lines.append("|---|" + "---|" * len(seeds) + "---|---|")
+        head = " | ".join(f"seed {seed}" for seed in seeds)
+        lines.append(f"| method | {head} | mean +- std (runs) | IQM [95% CI] | paper Table 1 |")
+        lines.append("|---|" + "---|" * len(seeds) + "---|---|---|")
         for algo, finals in sorted(methods.items(), key=lambda item: -np.mean(list(item[1].values()))):
             values = np.array(list(finals.values()))
             paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
             cells = " | ".join(_short(finals[seed]) if seed in finals else "-" for seed in seeds)
+            interval = f"{iqm[algo][0]:.2f} [{iqm[algo][1]:.2f}, {iqm[algo][2]:.2f}]" if algo in iqm else "-"
             lines.append(
                 f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {_short(values.mean())} +- {_short(values.std())} "
-                f"({len(values)}) | {f'{paper[0]:.2f} +- {paper[1]:.2f}' if paper else '-'} |"
+                f"({len(values)}) | {interval} | {f'{paper[0]:.2f} +- {paper[1]:.2f}' if paper else '-'} |"
             )
         lines.append("")
     (out / "seeds.md").write_text("\n".join(lines))
 
 
-def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
-    """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
+def iqm_intervals(scores: dict[str, np.ndarray]) -> dict[str, tuple[float, float, float]]:
+    """rliable's IQM and 95% stratified-bootstrap interval per method; ``scores[method]`` is (runs, tasks)."""
     from rliable import library as rly
     from rliable import metrics
 
+    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    return {algo: (float(point[algo][0]), float(intervals[algo][0][0]), float(intervals[algo][1][0])) for algo in scores}
+
+
+def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
+    """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
     randoms, demos = random_returns(), demo_returns()
     table1 = [record for record in records if record["variant"] == "default" and record["env"] in demos]
     envs = sorted({record["env"] for record in table1})
@@ -436,9 +451,9 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         scores[algo] = np.array([values[:n_seeds] for values in per_env]).T  # (runs, tasks)
     if not scores:
         return
-    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
-    result = {algo: {"iqm": float(point[algo][0]), "ci95": [float(intervals[algo][0][0]), float(intervals[algo][1][0])],
-                     "runs_per_task": int(scores[algo].shape[0])} for algo in scores}  # fmt: skip
+    estimates = iqm_intervals(scores)
+    result = {algo: {"iqm": estimates[algo][0], "ci95": list(estimates[algo][1:]), "runs_per_task": int(scores[algo].shape[0])}
+              for algo in scores}  # fmt: skip
     (out / "iqm.json").write_text(json.dumps({"tasks": envs, "normalisation": "(R - random) / (demo - random)",
                                               "methods": result}, indent=2) + "\n")  # fmt: skip
     lines = ["| method | IQM of normalised return | 95% CI | runs per task |", "|---|---|---|---|"]

@@ -164,13 +164,23 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     # seeds.md: one column per seed, "-" where a method lacks one, best mean first
     seeds = (tmp_path / "seeds.md").read_text().splitlines()
     assert seeds[0] == "### InvertedDoublePendulum-v5, 1,000 steps, default"
-    assert seeds[2] == "| method | seed 0 | seed 1 | seed 2 | mean +- std (runs) | paper Table 1 |"
-    assert seeds[4] == "| Ours (SoftConstraintTRPO) | 2000 | 2001 | 2002 | 2001 +- 0.8 (3) | 9331.40 +- 5.95 |"
-    assert seeds[5] == "| PPO | 1000 | - | 1002 | 1001 +- 1.0 (2) | 302.77 +- 37.09 |"
+    assert seeds[2] == "| method | seed 0 | seed 1 | seed 2 | mean +- std (runs) | IQM [95% CI] | paper Table 1 |"
+    ours, ppo = seeds[4].split(" | "), seeds[5].split(" | ")
+    assert ours[:5] + ours[6:] == [
+        "| Ours (SoftConstraintTRPO)",
+        "2000",
+        "2001",
+        "2002",
+        "2001 +- 0.8 (3)",
+        "9331.40 +- 5.95 |",
+    ]
+    assert ppo[:5] + ppo[6:] == ["| PPO", "1000", "-", "1002", "1001 +- 1.0 (2)", "302.77 +- 37.09 |"]
     iqm = json.loads((tmp_path / "iqm.json").read_text())["methods"]
     assert iqm["softcon"]["iqm"] > iqm["ppo"]["iqm"]
     low, high = iqm["softcon"]["ci95"]
     assert low <= iqm["softcon"]["iqm"] <= high
+    # seeds.md on one task: the IQM of each method's normalised returns, as iqm.md has it
+    assert ours[5] == f"{iqm['softcon']['iqm']:.2f} [{low:.2f}, {high:.2f}]"
     assert (tmp_path / "curves_InvertedDoublePendulum-v5.png").stat().st_size > 1000
     first = (tmp_path / "iqm.json").read_text()
     report(argparse.Namespace(out=str(tmp_path)))
