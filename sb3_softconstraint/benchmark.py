@@ -517,6 +517,41 @@ def report(args: argparse.Namespace) -> None:
     print((out / "table.md").read_text())
 
 
+#: a README block kept equal to one section of a results folder's seeds.md (``benchmark readme``)
+_README_BLOCK = re.compile(r"(<!-- seeds: (?P<path>\S+) :: (?P<heading>[^>]+?) -->\n)(?P<body>.*?)(<!-- /seeds -->)", re.S)
+
+
+def seed_table_section(path: Path, heading: str) -> str:
+    """The table under ``### <heading>`` in a seeds.md."""
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: run `benchmark report --out {path.parent}` first")
+    sections = {
+        block.split("\n", 1)[0].strip(): block.split("\n", 1)[1].strip() + "\n" for block in path.read_text().split("### ")[1:]
+    }
+    if heading not in sections:
+        raise KeyError(f"{path} has no section {heading!r}; it has: {', '.join(sections)}")
+    return sections[heading]
+
+
+def sync_readme(text: str, root: Path) -> str:
+    """``text`` with every ``<!-- seeds: PATH :: HEADING -->`` ... ``<!-- /seeds -->`` block refilled from PATH."""
+    return _README_BLOCK.sub(
+        lambda m: m.group(1) + seed_table_section(root / m.group("path"), m.group("heading")) + m.group(5), text
+    )
+
+
+def readme(args: argparse.Namespace) -> None:
+    path = Path(args.file)
+    text = path.read_text()
+    synced = sync_readme(text, path.parent)
+    if args.check:
+        if synced != text:
+            raise SystemExit(f"{path}: its result tables differ from the seeds.md they quote; run `benchmark readme`")
+        return
+    path.write_text(synced)
+    print(f"{path}: {len(_README_BLOCK.findall(text))} result tables refreshed")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -537,8 +572,11 @@ def main(argv: list[str] | None = None) -> None:
     run_parser.add_argument("--out", default="results/benchmark")
     report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
     report_parser.add_argument("--out", default="results/benchmark")
+    readme_parser = commands.add_parser("readme", help="refill the README's result tables from the seeds.md they quote")
+    readme_parser.add_argument("--file", default=str(PROJECT_ROOT / "README.md"))
+    readme_parser.add_argument("--check", action="store_true", help="only fail if a table differs")
     args = parser.parse_args(argv)
-    run(args) if args.command == "run" else report(args)
+    {"run": run, "report": report, "readme": readme}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -186,3 +186,35 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     report(argparse.Namespace(out=str(tmp_path)))
     # rliable's bootstrap is seeded by default: a rerun of report reproduces the intervals
     assert (tmp_path / "iqm.json").read_text() == first
+
+
+def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
+    results = tmp_path / "results" / "pilot"
+    results.mkdir(parents=True)
+    (results / "seeds.md").write_text(
+        "### A, 1 steps, default\n\n| m | s0 |\n|---|---|\n| x | 1 |\n\n### B, 2 steps, default\n\n| y |\n"
+    )
+    block = "<!-- seeds: results/pilot/seeds.md :: A, 1 steps, default -->\n{}<!-- /seeds -->"
+    text = "intro\n" + block.format("| stale | 0 |\n") + "\noutro\n"
+    synced = benchmark.sync_readme(text, tmp_path)
+    assert synced == "intro\n" + block.format("| m | s0 |\n|---|---|\n| x | 1 |\n") + "\noutro\n"
+    assert benchmark.sync_readme(synced, tmp_path) == synced
+    with pytest.raises(KeyError, match="no section 'C, 3 steps, default'.*A, 1 steps, default, B, 2 steps, default"):
+        benchmark.sync_readme(text.replace("A, 1 steps", "C, 3 steps"), tmp_path)
+    with pytest.raises(FileNotFoundError, match="benchmark report --out"):
+        benchmark.sync_readme(text.replace("results/pilot", "results/none"), tmp_path)
+    readme = tmp_path / "README.md"
+    readme.write_text(text)
+    with pytest.raises(SystemExit, match="differ from the seeds.md"):
+        benchmark.main(["readme", "--file", str(readme), "--check"])
+    benchmark.main(["readme", "--file", str(readme)])
+    assert readme.read_text() == synced
+    benchmark.main(["readme", "--file", str(readme), "--check"])
+
+
+def test_the_readme_tables_are_the_committed_results():
+    """Every result table the README quotes is its results folder's seeds.md, unedited."""
+    readme = benchmark.PROJECT_ROOT / "README.md"
+    text = readme.read_text()
+    assert text.count("<!-- seeds: ") >= 3
+    assert benchmark.sync_readme(text, readme.parent) == text, "run `python -m sb3_softconstraint.benchmark readme`"
