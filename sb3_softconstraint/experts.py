@@ -93,6 +93,52 @@ ZOO_MUJOCO_POLICY_DEFAULTS: dict[str, Any] = dict(
     policy_kwargs=_ZOO_MUJOCO_POLICY,
 )
 
+class ObservationPrefix(BaseFeaturesExtractor):
+    """Features = the first ``size`` entries of a flat observation (``train --policy-obs-dims``).
+
+    Ant-v5's observation is its 27 positions and velocities followed by 78 clipped contact forces; with
+    ``size=27`` the policy and value function see what Ant-v4's default observation holds, while the recorded
+    demos keep the task's full observation.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, size: int):
+        if len(observation_space.shape) != 1 or not 0 < size <= observation_space.shape[0]:
+            raise ValueError(f"--policy-obs-dims {size}: needs a flat observation of at least that many entries, "
+                             f"got shape {observation_space.shape}")  # fmt: skip
+        super().__init__(observation_space, features_dim=size)
+        self.size = size
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return observations[:, : self.size]
+
+
+#: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
+#: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
+MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
+
+#: Tianshou's PPO MuJoCo benchmark settings (``examples/mujoco/mujoco_ppo.py``: 8 envs, 2048 steps per update, 10
+#: epochs of batch 64, lr 3e-4 decayed linearly to 0, vf_coef 0.25, no advantage normalisation, 64x64 tanh with
+#: orthogonal init, initial log std -0.5, observation and reward normalisation), which averaged 3258 on Ant-v3 at
+#: ~1M steps over 10 seeds. SB3's PPO does not recompute advantages between epochs as Tianshou does.
+#: ``train --hyperparams tianshou-mujoco``; the learning rate decays to 0 at ``--total-timesteps``.
+TIANSHOU_MUJOCO: dict[str, Any] = dict(
+    zoo_entry="Tianshou mujoco_ppo.py defaults",
+    n_envs=8,
+    n_timesteps=3_000_000,
+    n_steps=256,
+    batch_size=64,
+    n_epochs=10,
+    learning_rate="lin_3e-4",
+    gamma=0.99,
+    gae_lambda=0.95,
+    clip_range=0.2,
+    ent_coef=0.0,
+    vf_coef=0.25,
+    max_grad_norm=0.5,
+    normalize_advantage=False,
+    policy_kwargs=dict(log_std_init=-0.5),
+)
+
 #: PPO hyperparameters, copied from rl-zoo3 2.9.2's ``hyperparams/ppo.yml``; v5 ids are not in it, so the entry of
 #: the closest id is used (named in ``zoo_entry``).
 EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
@@ -175,47 +221,25 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         max_grad_norm=1,
         vf_coef=0.871923,
     ),
-    # rl-zoo3's Ant-v4 entry is the MuJoCo default (SB3's PPO defaults with normalisation; results/ant_expert_attempts):
-    # on Ant-v5 it reached at most 837 in 1M steps and the zoo's tuned Ant entry (AntBulletEnv-v0: gSDE, 16 envs)
-    # fell to 9-step episodes by 150k. With the default initial action std of 1 the control cost exceeds the healthy
-    # reward (-1.03 per step for random actions, 101-step episodes; `ant_reward_per_std.py` there), so ending the
-    # episode pays. This entry is the MuJoCo default with the policy of the zoo's tuned MuJoCo entries (ReLU,
-    # 256x256, log_std_init=-2: +0.92 per step); log_std_init=-1 alone (+0.46 per step) kept the episodes but its
-    # returns swung between 990 and 1380 over 275k steps; Tianshou's settings (TIANSHOU_MUJOCO) peaked at 1652 at 700k
-    # and sank to 338 by 1.25M.
+    # rl-zoo3's Ant-v4 entry is the MuJoCo default (SB3's PPO defaults with normalisation): on Ant-v5 it reached at
+    # most 837 in 1M steps, and the zoo's tuned Ant entry (AntBulletEnv-v0: gSDE, 16 envs) fell to 9-step episodes by
+    # 150k (with the default initial action std of 1 the control cost exceeds the healthy reward, so ending the
+    # episode pays). The MuJoCo default with the tuned entries' policy (ZOO_MUJOCO_POLICY_DEFAULTS) peaked at 1724
+    # and Tianshou's settings (TIANSHOU_MUJOCO) at 1271-1652 over four seeds, their fast gaits ending episodes by
+    # bouncing the torso above 1.0. This entry is Tianshou's settings with the policy and value function reading
+    # only the first 27 observation entries (positions and velocities, Ant-v4's default observation) and not the 78
+    # contact forces: 2291 by 400k steps (results/ant_expert_attempts).
     "Ant-v5": {
-        **ZOO_MUJOCO_POLICY_DEFAULTS,
-        "zoo_entry": "Ant-v4 (mujoco-defaults) with the tuned MuJoCo entries' policy_kwargs",
-        "n_timesteps": 2_000_000,
+        **TIANSHOU_MUJOCO,
+        "zoo_entry": "Tianshou mujoco_ppo.py defaults, policy reading the first 27 observation entries",
+        "n_timesteps": 1_000_000,
+        "policy_kwargs": {
+            **TIANSHOU_MUJOCO["policy_kwargs"],
+            "features_extractor_class": ObservationPrefix,
+            "features_extractor_kwargs": {"size": 27},
+        },
     },
 }
-
-#: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
-#: and Walker2d-v4 entries reuse): SB3's PPO defaults with normalisation. ``train --hyperparams mujoco-defaults``.
-MUJOCO_DEFAULTS: dict[str, Any] = dict(zoo_entry="mujoco-defaults (Ant-v4 anchor)", n_envs=1, n_timesteps=1_000_000)
-
-#: Tianshou's PPO MuJoCo benchmark settings (``examples/mujoco/mujoco_ppo.py``: 8 envs, 2048 steps per update, 10
-#: epochs of batch 64, lr 3e-4 decayed linearly to 0, vf_coef 0.25, no advantage normalisation, 64x64 tanh with
-#: orthogonal init, initial log std -0.5, observation and reward normalisation), which averaged 3258 on Ant-v3 at
-#: ~1M steps over 10 seeds. SB3's PPO does not recompute advantages between epochs as Tianshou does.
-#: ``train --hyperparams tianshou-mujoco``; the learning rate decays to 0 at ``--total-timesteps``.
-TIANSHOU_MUJOCO: dict[str, Any] = dict(
-    zoo_entry="Tianshou mujoco_ppo.py defaults",
-    n_envs=8,
-    n_timesteps=3_000_000,
-    n_steps=256,
-    batch_size=64,
-    n_epochs=10,
-    learning_rate="lin_3e-4",
-    gamma=0.99,
-    gae_lambda=0.95,
-    clip_range=0.2,
-    ent_coef=0.0,
-    vf_coef=0.25,
-    max_grad_norm=0.5,
-    normalize_advantage=False,
-    policy_kwargs=dict(log_std_init=-0.5),
-)
 
 #: ``train --hyperparams`` presets other than the task's own ("tuned") entry
 HYPERPARAM_PRESETS: dict[str, dict[str, Any]] = {
@@ -254,25 +278,6 @@ class LinearDecay:
 
     def __call__(self, progress_remaining: float) -> float:
         return self.initial * progress_remaining
-
-
-class ObservationPrefix(BaseFeaturesExtractor):
-    """Features = the first ``size`` entries of a flat observation (``train --policy-obs-dims``).
-
-    Ant-v5's observation is its 27 positions and velocities followed by 78 clipped contact forces; with
-    ``size=27`` the policy and value function see what Ant-v4's default observation holds, while the recorded
-    demos keep the task's full observation.
-    """
-
-    def __init__(self, observation_space: gym.spaces.Box, size: int):
-        if len(observation_space.shape) != 1 or not 0 < size <= observation_space.shape[0]:
-            raise ValueError(f"--policy-obs-dims {size}: needs a flat observation of at least that many entries, "
-                             f"got shape {observation_space.shape}")  # fmt: skip
-        super().__init__(observation_space, features_dim=size)
-        self.size = size
-
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return observations[:, : self.size]
 
 
 def _ppo_kwargs(params: dict[str, Any]) -> dict[str, Any]:

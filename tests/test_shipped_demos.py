@@ -17,9 +17,7 @@ from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
 DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file
 #: (task, file) not shipped yet, with the reason; every other (task, file) must be there
-PENDING = {
-    ("Ant-v5", "expert"): "no PPO run on Ant-v5 has yet beaten the imperfect demo clearly (results/ant_expert_attempts)",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 
 def _cases(names: list[str]) -> list[Any]:
