@@ -14,9 +14,8 @@ for path in sorted(Path(sys.argv[1]).glob("runs/*/final_eval.json")):
     returns = np.array(record["final_returns"])
     high = returns >= 9000
     low = returns[~high]
-    print(
-        f"{record['run_id']}: {high.sum()} of {len(returns)} episodes >= 9000 (mean {returns[high].mean():.0f}); "
-        f"the others {low.min():.0f}..{low.max():.0f}"
-        if len(low)
-        else f"{record['run_id']}: all {len(returns)} >= 9000"
+    balanced = f"{high.sum()} of {len(returns)} episodes >= 9000" + (
+        f" (mean {returns[high].mean():.0f})" if high.any() else ""
     )
+    rest = f"; the others {low.min():.0f}..{low.max():.0f}" if len(low) else ""
+    print(f"{record['run_id']}: {balanced}{rest}")
