@@ -93,6 +93,7 @@ ZOO_MUJOCO_POLICY_DEFAULTS: dict[str, Any] = dict(
     policy_kwargs=_ZOO_MUJOCO_POLICY,
 )
 
+
 class ObservationPrefix(BaseFeaturesExtractor):
     """Features = the first ``size`` entries of a flat observation (``train --policy-obs-dims``).
 
@@ -110,6 +111,13 @@ class ObservationPrefix(BaseFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return observations[:, : self.size]
+
+
+def with_observation_prefix(params: dict[str, Any], size: int) -> dict[str, Any]:
+    """``params`` with a policy that reads only the first ``size`` observation entries (:class:`ObservationPrefix`)."""
+    policy_kwargs = {**params.get("policy_kwargs", {}), "features_extractor_class": ObservationPrefix,
+                     "features_extractor_kwargs": {"size": size}}  # fmt: skip
+    return {**params, "policy_kwargs": policy_kwargs}
 
 
 #: rl-zoo3's MuJoCo defaults (the ``&mujoco-defaults`` anchor of its Ant-v4 entry, which its commented-out Hopper-v4
@@ -230,14 +238,9 @@ EXPERT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     # only the first 27 observation entries (positions and velocities, Ant-v4's default observation) and not the 78
     # contact forces: 2291 by 400k steps (results/ant_expert_attempts).
     "Ant-v5": {
-        **TIANSHOU_MUJOCO,
+        **with_observation_prefix(TIANSHOU_MUJOCO, 27),
         "zoo_entry": "Tianshou mujoco_ppo.py defaults, policy reading the first 27 observation entries",
         "n_timesteps": 1_000_000,
-        "policy_kwargs": {
-            **TIANSHOU_MUJOCO["policy_kwargs"],
-            "features_extractor_class": ObservationPrefix,
-            "features_extractor_kwargs": {"size": 27},
-        },
     },
 }
 
@@ -480,9 +483,7 @@ def train(args: argparse.Namespace) -> None:
     if args.policy_obs_dims is not None:
         if args.resume:
             raise ValueError("--policy-obs-dims only applies to a new run: a resumed run keeps its policy's inputs")
-        policy_kwargs = {**params.get("policy_kwargs", {}), "features_extractor_class": ObservationPrefix,
-                         "features_extractor_kwargs": {"size": args.policy_obs_dims}}  # fmt: skip
-        params = {**params, "policy_kwargs": policy_kwargs}
+        params = with_observation_prefix(params, args.policy_obs_dims)
     total = args.total_timesteps or params["n_timesteps"]
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(env_id, args.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
