@@ -317,12 +317,23 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
     return record
 
 
+def _record_invocation(out: Path, specs: list[RunSpec], command: str) -> None:
+    """Add this invocation to the folder's ``specs.json`` and ``command.txt`` without dropping earlier ones, so a
+    later subset invocation (``--seeds 1 --algos ppo``) into the same folder leaves the full grid on record."""
+    known = json.loads((out / "specs.json").read_text()) if (out / "specs.json").exists() else []
+    ids = {RunSpec(**entry).run_id for entry in known}
+    known += [asdict(spec) for spec in specs if spec.run_id not in ids]
+    (out / "specs.json").write_text(json.dumps(known, indent=2) + "\n")
+    commands = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
+    if command not in commands:
+        (out / "command.txt").write_text("\n".join([*commands, command]) + "\n")
+
+
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     specs = build_specs(args)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "specs.json").write_text(json.dumps([asdict(spec) for spec in specs], indent=2) + "\n")
-    (out / "command.txt").write_text("python -m sb3_softconstraint.benchmark " + " ".join(sys.argv[1:]) + "\n")
+    _record_invocation(out, specs, "python -m sb3_softconstraint.benchmark " + " ".join(sys.argv[1:]))
     eval_freq = args.eval_freq or max(args.budget // 20, 1)
 
     def job(spec: RunSpec) -> None:

@@ -73,6 +73,26 @@ def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, mon
     assert not stale.exists() and calls and "--algo" in calls[0] and "ppo" in calls[0]
 
 
+def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch):
+    started = []
+    finished = {"final_mean": 0.0, "final_std": 0.0}
+    monkeypatch.setattr(benchmark, "execute", lambda spec, *rest: started.append(spec.run_id) or finished)
+    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1)
+    full = ["run", "--seeds", "0", "1", "--out", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", ["benchmark", *full])
+    benchmark.run(spec_args(tmp_path, **extra))
+    subset = ["run", "--seeds", "1", "--algos", "ppo", "--out", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", ["benchmark", *subset])
+    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"], **extra))
+    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"], **extra))  # the same command again adds nothing
+    assert len(started) == 7 * 2 + 2
+    recorded = json.loads((tmp_path / "specs.json").read_text())
+    assert len(recorded) == 7 * 2 and {entry["seed"] for entry in recorded} == {0, 1}
+    lines = (tmp_path / "command.txt").read_text().splitlines()
+    assert lines == ["python -m sb3_softconstraint.benchmark " + " ".join(full),
+                     "python -m sb3_softconstraint.benchmark " + " ".join(subset)]  # fmt: skip
+
+
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
     spec = RunSpec("penalty", "Hopper-v5", 0, 1000)
     folder = tmp_path / "runs" / spec.run_id

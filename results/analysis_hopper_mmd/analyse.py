@@ -29,7 +29,6 @@ from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.mmd import mmd2
 from sb3_softconstraint.envs import make_sparse_env
 from sb3_softconstraint.experts import load_policy, rollout
@@ -66,7 +65,9 @@ def main() -> None:
 
     ref_folder = REFERENCE / "softcon" / f"{ENV}_1"
     ref_norm = _normalizer(ref_folder / ENV / "vecnormalize.pkl")
-    reference = ALGOS["softcon"].load(ref_folder / f"{ENV}.zip", env=ref_norm, device="cpu", demos=str(DEMOS / "imperfect.npz"))
+    reference = ALGOS["softcon"].load(
+        ref_folder / f"{ENV}.zip", env=ref_norm, device="cpu", demos=str(DEMOS / "imperfect.npz")
+    )
     bandwidth = list(reference.kernel_bandwidth_)
     demo_x = reference._demo_features(reference._resolve_demos())
     mean, std = reference._standardiser(demo_x)
@@ -90,13 +91,18 @@ def main() -> None:
     manifest = json.loads((DEMOS / "manifest.json").read_text())
     for name in ("imperfect", "expert"):
         entry = manifest[name]["policy"]
-        policies.append((f"shipped {name} policy", "-", *load_policy(DEMOS / entry["model"], DEMOS / entry["vecnormalize"], ENV)))
+        policies.append(
+            (f"shipped {name} policy", "-", *load_policy(DEMOS / entry["model"], DEMOS / entry["vecnormalize"], ENV))
+        )
 
     env = make_sparse_env(ENV)
     print(f"Reference metric: {REFERENCE.name} (bandwidth {bandwidth}, unbiased MMD^2, {BATCH} pairs per policy).")
     print(f"Its tolerance d_k: first {tolerances[0]:.4f}, last {tolerances[-1]:.4f} ({len(tolerances)} updates).")
     print(f"{args.episodes} deterministic episodes per policy, seeds 10000..{10000 + args.episodes - 1}.\n")
-    print("| policy | seed | dense return | sparse return | length | MMD^2 (x0.5 bw) | MMD^2 | MMD^2 (x2 bw) | MMD^2 / last d_k |")
+    print(
+        "| policy | seed | dense return | sparse return | length "
+        "| MMD^2 (x0.5 bw) | MMD^2 | MMD^2 (x2 bw) | MMD^2 / last d_k |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, seed, model, normalizer in policies:
         episodes = [rollout(model, normalizer, env, seed=10_000 + i) for i in range(args.episodes)]

@@ -29,9 +29,12 @@ def describe(run_dir: str, step: int) -> None:
         heights = [*episode.obs[1:, 0].tolist(), float(env.unwrapped.data.qpos[2])]
         end = "z>max" if heights[-1] > high else ("z<min" if heights[-1] < low else "truncated")
         speed = env.unwrapped.data.qpos[0] / (len(episode) * env.unwrapped.dt)
-        print(f"{seed}  {len(episode)}  {episode.episode_return:.1f}  {end}  {heights[-1]:.3f}  {max(heights):.3f}  "
-              f"{min(heights):.3f}  {speed:.2f}")
+        print(
+            f"{seed}  {len(episode)}  {episode.episode_return:.1f}  {end}  {heights[-1]:.3f}  {max(heights):.3f}  "
+            f"{min(heights):.3f}  {speed:.2f}"
+        )
     print()
+
 
 if __name__ == "__main__":
     pairs = sys.argv[1:]

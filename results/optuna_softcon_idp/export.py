@@ -52,8 +52,13 @@ def main() -> None:
     converted = convert_params(best.params)
     (out / "best.json").write_text(
         json.dumps(
-            dict(study=args.study, number=best.number, value=best.value, sampled=best.params,
-                 constructor={k: (repr(v) if k == "policy_kwargs" else v) for k, v in converted.items()}),
+            dict(
+                study=args.study,
+                number=best.number,
+                value=best.value,
+                sampled=best.params,
+                constructor={k: (repr(v) if k == "policy_kwargs" else v) for k, v in converted.items()},
+            ),
             indent=2,
         )  # fmt: skip
         + "\n"
