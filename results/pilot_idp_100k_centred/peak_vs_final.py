@@ -4,13 +4,16 @@
 
 For each finished run (``final_eval.json``): the final policy's mean over its final episodes, the last and the best
 periodic evaluation of ``evaluations.npz`` (the zoo's EvalCallback, ``--eval-episodes`` each) and the step of the
-best. A method that reaches a high return and loses it shows a best far above its final.
+best. A method that reaches a high return and loses it shows a best far above its final. Then, per method (and
+variant, from the run id), the means over its runs of the final return, of the best periodic evaluation and
+of all its periodic evaluations (the area under the learning curve divided by its length).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +22,7 @@ import numpy as np
 def main(folder: Path) -> None:
     print("| run | final (50 ep.) | last periodic eval | best periodic eval | step of best |")
     print("|---|---|---|---|---|")
+    per_method: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
     for final_path in sorted(folder.glob("runs/*/final_eval.json")):
         final = json.loads(final_path.read_text())
         evaluations = next(final_path.parent.glob("*/*/evaluations.npz"))
@@ -29,6 +33,15 @@ def main(folder: Path) -> None:
         print(
             f"| {final['run_id']} | {final['final_mean']:.0f} | {means[-1]:.0f} | {means[best]:.0f} | {int(steps[best]):,} |"
         )
+        algo, _, variant = final["run_id"].split("__")[:3]
+        method = algo if variant == "default" else f"{algo} ({variant})"
+        per_method[method].append((final["final_mean"], means[best], means.mean()))
+    print()
+    print("| method | runs | mean final | mean best periodic eval | mean of all periodic evals |")
+    print("|---|---|---|---|---|")
+    for method, values in sorted(per_method.items(), key=lambda item: -np.mean([v[2] for v in item[1]])):
+        final_mean, best_mean, curve_mean = np.mean(values, axis=0)
+        print(f"| {method} | {len(values)} | {final_mean:.0f} | {best_mean:.0f} | {curve_mean:.0f} |")
 
 
 if __name__ == "__main__":
