@@ -39,9 +39,9 @@ def main(folder: Path) -> None:
     print()
     print("| method | runs | mean final | mean best periodic eval | mean of all periodic evals |")
     print("|---|---|---|---|---|")
-    for method, values in sorted(per_method.items(), key=lambda item: -np.mean([v[2] for v in item[1]])):
-        final_mean, best_mean, curve_mean = np.mean(values, axis=0)
-        print(f"| {method} | {len(values)} | {final_mean:.0f} | {best_mean:.0f} | {curve_mean:.0f} |")
+    summary = [(method, len(values), *np.mean(values, axis=0)) for method, values in per_method.items()]
+    for method, runs, final_mean, best_mean, curve_mean in sorted(summary, key=lambda row: -row[4]):
+        print(f"| {method} | {runs} | {final_mean:.0f} | {best_mean:.0f} | {curve_mean:.0f} |")
 
 
 if __name__ == "__main__":
