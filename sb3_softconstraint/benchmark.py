@@ -6,6 +6,8 @@
     python -m sb3_softconstraint.benchmark report --out results/pilot
     # an ablation preset instead of Table 1's methods
     python -m sb3_softconstraint.benchmark run --preset tolerance --envs HalfCheetah-v5 --seeds 0 --out results/ablation
+    # inside a fixed time window: start nothing after 120 minutes, let the runs in progress finish
+    python -m sb3_softconstraint.benchmark run --envs Hopper-v5 --budget 1000000 --no-start-after 120 --out results/h
 
 Each run is ``python -m sb3_softconstraint.train`` (rl-zoo3's experiment manager with our hyperparameters)
 in its own folder ``<out>/runs/<run id>/`` with the zoo's logs (``evaluations.npz``, monitor files,
@@ -27,6 +29,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -329,18 +332,56 @@ def _record_invocation(out: Path, specs: list[RunSpec], command: str) -> None:
         (out / "command.txt").write_text("\n".join([*commands, command]) + "\n")
 
 
+class _StartWindow:
+    """How many runs one invocation may still start (``--max-runs``) and until when (``--no-start-after``).
+
+    Only starting is limited: a run that has begun always trains to its end, so an invocation given a time window
+    ends with every run it started finished and no folder left half written.
+    """
+
+    def __init__(self, max_runs: int | None, minutes: float | None) -> None:
+        self.max_runs, self.minutes = max_runs, minutes
+        self.started, self.begin = 0, time.monotonic()
+        self.reason = ""
+        self._lock = threading.Lock()
+
+    def claim(self) -> bool:
+        with self._lock:
+            if self.max_runs is not None and self.started >= self.max_runs:
+                self.reason = f"--max-runs {self.max_runs} reached"
+                return False
+            if self.minutes is not None and time.monotonic() - self.begin >= 60 * self.minutes:
+                self.reason = f"--no-start-after {self.minutes:g} minutes passed"
+                return False
+            self.started += 1
+            return True
+
+    def release(self) -> None:
+        """Give back a claim whose run turned out to belong to another invocation."""
+        with self._lock:
+            self.started -= 1
+
+
 def run(args: argparse.Namespace) -> None:
+    if args.max_runs is not None and args.max_runs < 0:
+        raise ValueError(f"--max-runs {args.max_runs}: give 0 or more runs")
     out = Path(args.out)
     specs = build_specs(args)
     out.mkdir(parents=True, exist_ok=True)
     _record_invocation(out, specs, "python -m sb3_softconstraint.benchmark " + " ".join(sys.argv[1:]))
     eval_freq = args.eval_freq or max(args.budget // 20, 1)
+    window = _StartWindow(args.max_runs, args.no_start_after)
 
     def job(spec: RunSpec) -> None:
+        finished = (out / "runs" / spec.run_id / "final_eval.json").exists()  # read back, costs no training
+        if not finished and not window.claim():
+            print(f"not started ({window.reason}): {spec.run_id}", flush=True)
+            return
         try:
             record = execute(spec, out, eval_freq, args.eval_episodes, args.final_episodes)
             print(f"done {spec.run_id}: {record['final_mean']:.1f} +- {record['final_std']:.1f}", flush=True)
         except RunInProgress as busy:
+            window.release()
             print(f"skipped: {busy}", flush=True)
         except Exception as error:  # one failed run must not stop the others
             print(f"FAILED {spec.run_id}: {error}", flush=True)
@@ -580,6 +621,13 @@ def main(argv: list[str] | None = None) -> None:
     run_parser.add_argument("--eval-freq", type=int, default=0, help="zoo evaluation period (default: budget / 20)")
     run_parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per periodic evaluation")
     run_parser.add_argument("--final-episodes", type=int, default=50, help="episodes of the final evaluation")
+    run_parser.add_argument(
+        "--max-runs", type=int, default=None, help="train at most N runs in this invocation (finished ones are not counted)"
+    )
+    run_parser.add_argument(
+        "--no-start-after", type=float, default=None, metavar="MINUTES",
+        help="start no run once MINUTES have passed since this invocation began; runs already training finish",
+    )  # fmt: skip
     run_parser.add_argument("--out", default="results/benchmark")
     report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
     report_parser.add_argument("--out", default="results/benchmark")

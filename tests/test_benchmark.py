@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sb3_softconstraint import benchmark
-from sb3_softconstraint.benchmark import PAPER_TABLE1, RunSpec, build_specs, execute, report, zoo_run_folder
+from sb3_softconstraint.benchmark import PAPER_TABLE1, RunInProgress, RunSpec, build_specs, execute, report, zoo_run_folder
 
 
 def spec_args(tmp_path, **overrides) -> argparse.Namespace:
@@ -77,7 +77,7 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
     started = []
     finished = {"final_mean": 0.0, "final_std": 0.0}
     monkeypatch.setattr(benchmark, "execute", lambda spec, *rest: started.append(spec.run_id) or finished)
-    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1)
+    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None)
     full = ["run", "--seeds", "0", "1", "--out", str(tmp_path)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *full])
     benchmark.run(spec_args(tmp_path, **extra))
@@ -91,6 +91,38 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
     lines = (tmp_path / "command.txt").read_text().splitlines()
     assert lines == ["python -m sb3_softconstraint.benchmark " + " ".join(full),
                      "python -m sb3_softconstraint.benchmark " + " ".join(subset)]  # fmt: skip
+
+
+def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path, monkeypatch):
+    specs = build_specs(spec_args(tmp_path, seeds=[0]))
+    done = tmp_path / "runs" / specs[0].run_id / "final_eval.json"  # a finished run: read back, never counted
+    done.parent.mkdir(parents=True)
+    done.write_text("{}")
+    clock = [0.0]
+    trained: list[str] = []
+
+    def fake_execute(spec, *rest):
+        if spec == specs[1]:
+            raise RunInProgress("another invocation has it")  # its claim is given back
+        if not (tmp_path / "runs" / spec.run_id / "final_eval.json").exists():
+            trained.append(spec.run_id)
+            clock[0] += 30 * 60  # each run trains for half an hour
+        return {"final_mean": 0.0, "final_std": 0.0}
+
+    monkeypatch.setattr(benchmark, "execute", fake_execute)
+    monkeypatch.setattr(benchmark.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(sys, "argv", ["benchmark", "run"])
+    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, seeds=[0])
+    benchmark.run(spec_args(tmp_path, max_runs=2, no_start_after=None, **extra))
+    assert trained == [specs[2].run_id, specs[3].run_id]
+
+    trained.clear()
+    benchmark.run(spec_args(tmp_path, max_runs=None, no_start_after=50, **extra))  # starts at 0 and 30 min, not 60
+    assert trained == [specs[2].run_id, specs[3].run_id]
+    benchmark.run(spec_args(tmp_path, max_runs=0, no_start_after=None, **extra))
+    assert len(trained) == 2
+    with pytest.raises(ValueError, match="--max-runs -1"):
+        benchmark.run(spec_args(tmp_path, max_runs=-1, no_start_after=None, **extra))
 
 
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
