@@ -219,6 +219,22 @@ def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[s
             "lengths": list(map(int, lengths))}  # fmt: skip
 
 
+#: packages whose installed versions each run's ``final_eval.json`` keeps: the physics and the learning code
+RECORDED_PACKAGES = ("mujoco", "gymnasium", "torch", "numpy", "stable-baselines3", "sb3-contrib", "rl-zoo3")
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    versions = {}
+    for name in RECORDED_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
 class RunInProgress(RuntimeError):
     """The run's folder belongs to a live process (another ``benchmark run`` on the same ``--out``)."""
 
@@ -303,6 +319,7 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
     owner.write_text(json.dumps({"pid": os.getpid()}) + "\n")
     command = train_command(spec, folder, eval_freq, eval_episodes)
     (folder / "command.txt").write_text(" ".join(command) + "\n")
+    versions = package_versions()  # read as the run starts: what it trains under
     try:
         start = time.perf_counter()
         with open(folder / "train.log", "w") as log:
@@ -313,7 +330,7 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
         evaluation = final_evaluation(spec, zoo_run_folder(folder, spec), final_episodes)
         record = {**asdict(spec), "run_id": spec.run_id, "train_wall_s": wall, "steps_per_s": spec.budget / wall,
                   "final_episodes": final_episodes, "final_mean": evaluation["mean"], "final_std": evaluation["std"],
-                  "final_returns": evaluation["returns"]}  # fmt: skip
+                  "final_returns": evaluation["returns"], "versions": versions}  # fmt: skip
         marker.write_text(json.dumps(record, indent=2) + "\n")
     finally:  # finished or failed, the folder is nobody's now: a failed one is rerun by the next invocation
         owner.unlink(missing_ok=True)

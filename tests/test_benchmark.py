@@ -157,6 +157,23 @@ def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
     assert not (folder / "progress.txt").exists() and owners == [os.getpid()]
 
 
+def test_a_finished_run_records_what_it_ran_under(tmp_path, monkeypatch):
+    from importlib import metadata
+
+    class Done:
+        returncode = 0
+
+    monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: Done())
+    evaluation = {"mean": 3.0, "std": 1.0, "returns": [2.0, 4.0], "lengths": [5, 5]}
+    monkeypatch.setattr(benchmark, "final_evaluation", lambda *a: evaluation)
+    spec = RunSpec("ppo", "Hopper-v5", 1, 1000)
+    execute(spec, tmp_path, 500, 1, 2)
+    record = json.loads((tmp_path / "runs" / spec.run_id / "final_eval.json").read_text())
+    assert record["final_mean"] == 3.0 and record["final_returns"] == [2.0, 4.0] and record["seed"] == 1
+    assert record["versions"]["mujoco"] == metadata.version("mujoco")
+    assert record["versions"]["stable-baselines3"] == metadata.version("stable-baselines3")
+
+
 def test_a_run_locked_by_another_process_is_left_alone_and_the_lock_goes_with_the_run(tmp_path, monkeypatch):
     """The claim is a flock, not only a pid file: a holder that has not written running.json yet still wins."""
     pytest.importorskip("fcntl")
