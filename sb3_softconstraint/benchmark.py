@@ -286,6 +286,11 @@ def _exclusive(lock_path: Path) -> Iterator[bool]:
         handle.close()
 
 
+def final_eval_path(out: Path, spec: RunSpec) -> Path:
+    """The run's ``final_eval.json``: its existence marks the run finished."""
+    return out / "runs" / spec.run_id / "final_eval.json"
+
+
 def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_episodes: int) -> dict[str, Any]:
     """Run one spec unless its ``final_eval.json`` exists; a half-written folder is wiped and rerun.
 
@@ -294,8 +299,8 @@ def execute(spec: RunSpec, out: Path, eval_freq: int, eval_episodes: int, final_
     ``running.json`` names the owner; one naming a live process (an older invocation without the lock) is also
     left alone (:class:`RunInProgress`), and a dead owner means an interrupted run.
     """
-    folder = out / "runs" / spec.run_id
-    marker = folder / "final_eval.json"
+    marker = final_eval_path(out, spec)
+    folder = marker.parent
     if marker.exists():
         return json.loads(marker.read_text())
     with _exclusive(out / "runs" / f"{spec.run_id}.lock") as claimed:
@@ -390,8 +395,7 @@ def run(args: argparse.Namespace) -> None:
     window = _StartWindow(args.max_runs, args.no_start_after)
 
     def job(spec: RunSpec) -> None:
-        finished = (out / "runs" / spec.run_id / "final_eval.json").exists()  # read back, costs no training
-        if not finished and not window.claim():
+        if not final_eval_path(out, spec).exists() and not window.claim():  # a finished run is read back, not counted
             print(f"not started ({window.reason}): {spec.run_id}", flush=True)
             return
         try:
