@@ -578,11 +578,12 @@ def report(args: argparse.Namespace) -> None:
     if not records:
         raise SystemExit(f"no finished runs under {out / 'runs'}")
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
-               "steps_per_s", "train_wall_s"]  # fmt: skip
+               "steps_per_s", "train_wall_s", "mujoco"]  # fmt: skip
     with open(out / "runs.csv", "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
-        writer.writerows(records)
+        # the MuJoCo version a run trained under; empty for runs finished before final_eval.json kept versions
+        writer.writerows({**record, "mujoco": record.get("versions", {}).get("mujoco", "")} for record in records)
     write_table(records, out)
     write_seed_table(records, out)
     write_iqm(records, out)

@@ -1,6 +1,7 @@
 """The benchmark harness: run specifications, resumability and the report (on synthetic finished runs)."""
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -222,14 +223,18 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
             final = 1000.0 * (2 if algo == "softcon" else 1) + seed
             record = {**spec.__dict__, "run_id": spec.run_id, "final_mean": final, "final_std": 1.0,
                       "final_episodes": 50, "steps_per_s": 100.0, "train_wall_s": 10.0}  # fmt: skip
+            if seed == 2:
+                record["versions"] = {"mujoco": "9.9.9", "torch": "0.0"}
             (folder / "final_eval.json").write_text(json.dumps(record))
             np.savez(run_folder / "evaluations.npz", timesteps=np.array([500, 1000]), results=rng.normal(size=(2, 3)))
     report(argparse.Namespace(out=str(tmp_path)))
     table = (tmp_path / "table.md").read_text()
     assert "9331.40 +- 5.95" in table and "302.77 +- 37.09" in table  # the paper's Table 1 numbers
     assert f"{np.mean([2000, 2001, 2002]):.2f} +- {np.std([2000, 2001, 2002]):.2f}" in table
-    rows = (tmp_path / "runs.csv").read_text().splitlines()
-    assert len(rows) == 1 + 5
+    rows = list(csv.DictReader((tmp_path / "runs.csv").open()))
+    assert len(rows) == 5
+    # the MuJoCo version a run recorded, empty where it recorded none
+    assert {(row["seed"], row["mujoco"]) for row in rows} == {("0", ""), ("1", ""), ("2", "9.9.9")}
     # seeds.md: one column per seed, "-" where a method lacks one, best mean first
     seeds = (tmp_path / "seeds.md").read_text().splitlines()
     assert seeds[0] == "### InvertedDoublePendulum-v5, 1,000 steps, default"
