@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from sb3_softconstraint.common.guided import PROJECT_ROOT
+from sb3_softconstraint.common.versions import installed_versions
 
 try:
     import fcntl
@@ -224,15 +225,7 @@ RECORDED_PACKAGES = ("mujoco", "gymnasium", "torch", "numpy", "stable-baselines3
 
 
 def package_versions() -> dict[str, str]:
-    from importlib import metadata
-
-    versions = {}
-    for name in RECORDED_PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
+    return installed_versions(RECORDED_PACKAGES)
 
 
 class RunInProgress(RuntimeError):

@@ -50,6 +50,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.common.versions import installed_versions
 from sb3_softconstraint.envs.sparse import SPARSE_SETTINGS, make_sparse_env
 
 __all__ = [
@@ -522,18 +523,9 @@ def _training_commands(config: dict[str, Any]) -> list[str]:
 
 
 def package_versions() -> dict[str, str]:
-    import gymnasium
-    import mujoco
-    import stable_baselines3
-
-    return dict(
-        python=platform.python_version(),
-        stable_baselines3=stable_baselines3.__version__,
-        gymnasium=gymnasium.__version__,
-        mujoco=mujoco.__version__,
-        torch=torch.__version__,
-        numpy=np.__version__,
-    )
+    """What a demo was recorded under; the keys are the manifests' (module names, not distribution names)."""
+    installed = installed_versions(["stable-baselines3", "gymnasium", "mujoco", "torch", "numpy"])
+    return {"python": platform.python_version(), **{name.replace("-", "_"): version for name, version in installed.items()}}
 
 
 def _to_demos(episodes: Sequence[Rollout]) -> Demonstrations:
