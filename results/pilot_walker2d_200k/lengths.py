@@ -1,0 +1,49 @@
+"""How long each run's policy stays up: episode lengths of the periodic evaluations, per run of a benchmark folder.
+
+    python results/pilot_walker2d_200k/lengths.py results/pilot_walker2d_200k > results/pilot_walker2d_200k/lengths.md
+
+Walker2d-v5 ends an episode when the walker falls (or at 1,000 steps), so a short episode is a fall. For each
+finished run (``final_eval.json``), from its ``evaluations.npz`` (the zoo's EvalCallback, dense reward): the mean
+episode length and mean return of the first and the last periodic evaluation, the longest mean episode length
+of any periodic evaluation and its step, and how many of the last evaluation's episodes reached the time limit.
+The imperfect demonstration's length (its pairs and trajectories) is printed first for comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+TIME_LIMIT = 1000  # Walker2d-v5, Hopper-v5, HalfCheetah-v5, Ant-v5 and InvertedDoublePendulum-v5 in Gymnasium
+
+
+def main(folder: Path) -> None:
+    finals = sorted(folder.glob("runs/*/final_eval.json"))
+    envs = sorted({json.loads(path.read_text())["env"] for path in finals})
+    for env in envs:
+        with np.load(Path("demos") / env / "imperfect.npz") as demo:
+            print(f"{env} imperfect demo: {len(demo['obs'])} pairs in {int(demo['episode_starts'].sum())} trajectory\n")
+    print("| run | final return (50 ep.) | first eval: length / return | last eval: length / return "
+          f"| last eval episodes at {TIME_LIMIT} | longest mean length (step) |")
+    print("|---|---|---|---|---|---|")
+    for final_path in finals:
+        final = json.loads(final_path.read_text())
+        with np.load(next(final_path.parent.glob("*/*/evaluations.npz"))) as data:
+            lengths = data["ep_lengths"]
+            returns = data["results"]
+            steps = data["timesteps"]
+        mean_lengths = lengths.mean(axis=1)
+        longest = int(np.argmax(mean_lengths))
+        at_limit = int((lengths[-1] >= TIME_LIMIT).sum())
+        print(
+            f"| {final['run_id']} | {final['final_mean']:.0f} | {mean_lengths[0]:.0f} / {returns[0].mean():.0f} "
+            f"| {mean_lengths[-1]:.0f} / {returns[-1].mean():.0f} | {at_limit} of {lengths.shape[1]} "
+            f"| {mean_lengths[longest]:.0f} ({int(steps[longest]):,}) |"
+        )
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
