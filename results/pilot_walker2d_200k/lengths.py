@@ -6,12 +6,16 @@ Walker2d-v5 ends an episode when the walker falls (or at 1,000 steps), so a shor
 finished run (``final_eval.json``), from its ``evaluations.npz`` (the zoo's EvalCallback, dense reward): the mean
 episode length and mean return of the first and the last periodic evaluation, the longest mean episode length
 of any periodic evaluation and its step, and how many of the last evaluation's episodes reached the time limit.
+From ``train.log``: the training rollouts' sparse
+episode return (``sparse_ep_rew_mean``, SB3's mean over the last 100 episodes, one value per logged iteration), its
+largest value and the share of iterations where it was above zero (some recent episode earned a milestone).
 The imperfect demonstration's length (its pairs and trajectories) is printed first for comparison.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -27,8 +31,8 @@ def main(folder: Path) -> None:
         with np.load(Path("demos") / env / "imperfect.npz") as demo:
             print(f"{env} imperfect demo: {len(demo['obs'])} pairs in {int(demo['episode_starts'].sum())} trajectory\n")
     print("| run | final return (50 ep.) | first eval: length / return | last eval: length / return "
-          f"| last eval episodes at {TIME_LIMIT} | longest mean length (step) |")
-    print("|---|---|---|---|---|---|")
+          f"| last eval episodes at {TIME_LIMIT} | longest mean length (step) | sparse_ep_rew_mean: max, share > 0 |")
+    print("|---|---|---|---|---|---|---|")
     for final_path in finals:
         final = json.loads(final_path.read_text())
         with np.load(next(final_path.parent.glob("*/*/evaluations.npz"))) as data:
@@ -38,10 +42,13 @@ def main(folder: Path) -> None:
         mean_lengths = lengths.mean(axis=1)
         longest = int(np.argmax(mean_lengths))
         at_limit = int((lengths[-1] >= TIME_LIMIT).sum())
+        log = (final_path.parent / "train.log").read_text()
+        sparse = np.array([float(value) for value in re.findall(r"sparse_ep_rew_mean\s+\| ([-\d.e+]+)", log)])
         print(
             f"| {final['run_id']} | {final['final_mean']:.0f} | {mean_lengths[0]:.0f} / {returns[0].mean():.0f} "
             f"| {mean_lengths[-1]:.0f} / {returns[-1].mean():.0f} | {at_limit} of {lengths.shape[1]} "
-            f"| {mean_lengths[longest]:.0f} ({int(steps[longest]):,}) |"
+            f"| {mean_lengths[longest]:.0f} ({int(steps[longest]):,}) "
+            f"| {sparse.max():.2f}, {(sparse > 0).mean():.0%} of {len(sparse)} |"
         )
 
 
