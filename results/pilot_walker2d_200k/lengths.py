@@ -15,11 +15,14 @@ The imperfect demonstration's length (its pairs and trajectories) is printed fir
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from sb3_softconstraint.benchmark import DEMO_ROOT
+from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.diagnostics import read_rows
 
 TIME_LIMIT = 1000  # Walker2d-v5, Hopper-v5, HalfCheetah-v5, Ant-v5 and InvertedDoublePendulum-v5 in Gymnasium
 
@@ -28,10 +31,12 @@ def main(folder: Path) -> None:
     finals = sorted(folder.glob("runs/*/final_eval.json"))
     envs = sorted({json.loads(path.read_text())["env"] for path in finals})
     for env in envs:
-        with np.load(Path("demos") / env / "imperfect.npz") as demo:
-            print(f"{env} imperfect demo: {len(demo['obs'])} pairs in {int(demo['episode_starts'].sum())} trajectory\n")
-    print("| run | final return (50 ep.) | first eval: length / return | last eval: length / return "
-          f"| last eval episodes at {TIME_LIMIT} | longest mean length (step) | sparse_ep_rew_mean: max, share > 0 |")
+        demo = Demonstrations.load(DEMO_ROOT / env / "imperfect.npz")
+        print(f"{env} imperfect demo: {len(demo)} pairs in {demo.n_episodes} trajectory\n")
+    print(
+        "| run | final return (50 ep.) | first eval: length / return | last eval: length / return "
+        f"| last eval episodes at {TIME_LIMIT} | longest mean length (step) | sparse_ep_rew_mean: max, share > 0 |"
+    )
     print("|---|---|---|---|---|---|---|")
     for final_path in finals:
         final = json.loads(final_path.read_text())
@@ -42,8 +47,8 @@ def main(folder: Path) -> None:
         mean_lengths = lengths.mean(axis=1)
         longest = int(np.argmax(mean_lengths))
         at_limit = int((lengths[-1] >= TIME_LIMIT).sum())
-        log = (final_path.parent / "train.log").read_text()
-        sparse = np.array([float(value) for value in re.findall(r"sparse_ep_rew_mean\s+\| ([-\d.e+]+)", log)])
+        rows = read_rows(final_path.parent / "train.log")
+        sparse = np.array([float(row["rollout/sparse_ep_rew_mean"]) for row in rows if "rollout/sparse_ep_rew_mean" in row])
         print(
             f"| {final['run_id']} | {final['final_mean']:.0f} | {mean_lengths[0]:.0f} / {returns[0].mean():.0f} "
             f"| {mean_lengths[-1]:.0f} / {returns[-1].mean():.0f} | {at_limit} of {lengths.shape[1]} "
