@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -201,6 +202,27 @@ def test_npz_round_trip(tmp_path):
     with np.load(no_rews.save(tmp_path / "norews.npz")) as archive:
         assert sorted(archive.files) == ["acts", "episode_starts", "obs"]
     assert Demonstrations.load(tmp_path / "norews.npz").rews is None
+
+
+def test_save_that_fails_midway_keeps_the_previous_file(tmp_path, monkeypatch):
+    first = Demonstrations.from_trajectories(rollout("CartPole-v1", 2))
+    path = first.save(tmp_path / "demos.npz")
+
+    def half_written(file, **arrays):  # what a full disk or a kill does: some bytes, then an error
+        if hasattr(file, "write"):
+            file.write(b"PK\x03\x04 truncated")
+        else:
+            Path(file).write_bytes(b"PK\x03\x04 truncated")
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", half_written)
+    second = Demonstrations.from_trajectories(rollout("CartPole-v1", 3, seed=5))
+    with pytest.raises(OSError, match="No space left"):
+        second.save(path)
+    monkeypatch.undo()
+    assert Demonstrations.load(path) == first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos.npz"]  # no partial file left behind
+    assert Demonstrations.load(second.save(path)) == second
 
 
 def test_npz_written_by_hand(tmp_path):

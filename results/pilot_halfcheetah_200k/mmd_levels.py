@@ -37,7 +37,8 @@ def row(final_path: Path) -> str | None:
     else:
         tolerance_cells = "- | -"
     return (
-        f"| {final_path.parent.name} | {mmd2[0]:.3g} | " + " / ".join(f"{value:.3g}" for value in quarters)
+        f"| {final_path.parent.name} | {mmd2[0]:.3g} | "
+        + " / ".join(f"{value:.3g}" for value in quarters)
         + f" | {jumps:.2f} | {tolerance_cells} | {final['final_mean']:.0f} |"
     )
 

@@ -404,7 +404,15 @@ class Demonstrations:
         arrays = {"obs": self.obs, "acts": self.acts, "episode_starts": self.episode_starts}
         if self.rews is not None:
             arrays["rews"] = self.rews
-        np.savez_compressed(path, **arrays)
+        # Written beside the target and renamed over it, so a reader (another benchmark process deriving the
+        # same ablation file) sees either no file or a whole one, never a half-written archive.
+        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        try:
+            with open(partial, "wb") as handle:
+                np.savez_compressed(handle, **arrays)
+            os.replace(partial, path)
+        finally:
+            partial.unlink(missing_ok=True)
         return path
 
     # ------------------------------------------------------------------ spaces
