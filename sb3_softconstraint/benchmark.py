@@ -159,8 +159,11 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
                     params = {"tolerance": d0, "tolerance_scale": "absolute", "tolerance_growth": 0.0}
                     specs.append(RunSpec("softcon", env, seed, args.budget, f"d0={d0:g}", params))
             elif args.preset == "annealing":
-                for eps in (0.0, 2e-3, 1e-3, 1e-6):
-                    specs.append(RunSpec("softcon", env, seed, args.budget, f"eps={eps:g}", {"tolerance_growth": eps}))
+                # Paper Sec. 5.4, "Fixed vs. Annealing": the two not-too-large d_0 (absolute scale) x epsilon.
+                for d0 in (1e-3, 1e-6):
+                    for eps in (0.0, 2e-3, 1e-3, 1e-6):
+                        params = {"tolerance": d0, "tolerance_scale": "absolute", "tolerance_growth": eps}
+                        specs.append(RunSpec("softcon", env, seed, args.budget, f"d0={d0:g},eps={eps:g}", params))
             elif args.preset in ("amount", "quality"):
                 values = (50, 100, 500, 1000, 2000, 5000) if args.preset == "amount" else (0.0, 0.25, 0.5, 0.75, 1.0)
                 for value in values:

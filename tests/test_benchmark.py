@@ -40,7 +40,10 @@ def test_ablation_presets_follow_the_paper(tmp_path):
     assert [spec.params["tolerance"] for spec in tolerance] == [1.0, 0.1, 1e-3, 1e-6]
     assert all(spec.params["tolerance_growth"] == 0.0 and spec.algo == "softcon" for spec in tolerance)
     annealing = build_specs(spec_args(tmp_path, preset="annealing", seeds=[0]))
-    assert [spec.params["tolerance_growth"] for spec in annealing] == [0.0, 2e-3, 1e-3, 1e-6]
+    grid = [(spec.params["tolerance"], spec.params["tolerance_growth"]) for spec in annealing]
+    assert grid == [(d0, eps) for d0 in (1e-3, 1e-6) for eps in (0.0, 2e-3, 1e-3, 1e-6)]
+    assert all(spec.params["tolerance_scale"] == "absolute" and spec.algo == "softcon" for spec in annealing)
+    assert len({spec.run_id for spec in annealing}) == 8  # every cell its own run folder
     amount = build_specs(spec_args(tmp_path, preset="amount", seeds=[0]))
     sizes = {spec.variant for spec in amount}
     assert sizes == {f"amount={n}" for n in (50, 100, 500, 1000, 2000, 5000)}
