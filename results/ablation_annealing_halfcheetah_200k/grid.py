@@ -1,6 +1,6 @@
 """The annealing preset's finished runs as one d_0 x epsilon table of final returns.
 
-    python results/ablation_annealing_halfcheetah_200k/grid.py results/ablation_annealing_halfcheetah_200k > results/ablation_annealing_halfcheetah_200k/grid.md
+    cd results/ablation_annealing_halfcheetah_200k && python grid.py . > grid.md
 
 Each cell is the final return (50 deterministic episodes of the dense reward, ``final_eval.json``) of the run with
 that initial tolerance d_0 (absolute MMD^2 scale) and annealing factor epsilon, d_{k+1} = d_k (1 + epsilon); with
