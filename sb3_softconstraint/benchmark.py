@@ -26,6 +26,7 @@ import csv
 import json
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -319,7 +320,7 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
     folder.mkdir(parents=True)
     owner.write_text(json.dumps({"pid": os.getpid()}) + "\n")
     command = train_command(spec, folder, eval_freq, eval_episodes)
-    (folder / "command.txt").write_text(" ".join(command) + "\n")
+    (folder / "command.txt").write_text(shlex.join(command) + "\n")  # quoted: pastes back into a shell
     versions = package_versions()  # read as the run starts: what it trains under
     try:
         start = time.perf_counter()
@@ -386,7 +387,7 @@ def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     specs = build_specs(args)
     out.mkdir(parents=True, exist_ok=True)
-    _record_invocation(out, specs, "python -m sb3_softconstraint.benchmark " + " ".join(sys.argv[1:]))
+    _record_invocation(out, specs, shlex.join(["python", "-m", "sb3_softconstraint.benchmark", *sys.argv[1:]]))
     eval_freq = args.eval_freq or max(args.budget // 20, 1)
     window = _StartWindow(args.max_runs, args.no_start_after)
 

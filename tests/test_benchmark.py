@@ -97,6 +97,28 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
                      "python -m sb3_softconstraint.benchmark " + " ".join(subset)]  # fmt: skip
 
 
+def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
+    """A --params value with parentheses and brackets (a policy_kwargs dict) is a shell syntax error unquoted."""
+    import shlex
+
+    calls = []
+
+    class Done:
+        returncode = 0
+
+    monkeypatch.setattr(benchmark.subprocess, "run", lambda command, **k: calls.append(command) or Done())
+    monkeypatch.setattr(benchmark, "final_evaluation", lambda *a: {"mean": 0.0, "std": 0.0, "returns": [0.0]})
+    argv = ["run", "--algos", "ppo", "--seeds", "0", "--params", "policy_kwargs:dict(net_arch=[64, 64])",
+            "--variant", "small", "--out", str(tmp_path)]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
+    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None)
+    benchmark.run(spec_args(tmp_path, algos=["ppo"], seeds=[0], params=[argv[6]], variant="small", **extra))
+    (line,) = (tmp_path / "command.txt").read_text().splitlines()
+    assert shlex.split(line) == ["python", "-m", "sb3_softconstraint.benchmark", *argv]
+    (run_folder,) = [path for path in (tmp_path / "runs").iterdir() if path.is_dir()]
+    assert shlex.split((run_folder / "command.txt").read_text()) == calls[0]
+
+
 def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path, monkeypatch):
     specs = build_specs(spec_args(tmp_path, seeds=[0]))
     done = tmp_path / "runs" / specs[0].run_id / "final_eval.json"  # a finished run: read back, never counted
