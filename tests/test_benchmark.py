@@ -18,6 +18,8 @@ def spec_args(tmp_path, **overrides) -> argparse.Namespace:
     defaults = dict(
         preset="table1", algos=benchmark.TABLE1_ALGOS, envs=["InvertedDoublePendulum-v5"], seeds=[0, 1], budget=1000,
         params=[], variant=None, out=str(tmp_path),
+        # what `benchmark run` reads beyond the specs
+        eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None,
     )  # fmt: skip
     return argparse.Namespace(**{**defaults, **overrides})
 
@@ -81,14 +83,13 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
     started = []
     finished = {"final_mean": 0.0, "final_std": 0.0}
     monkeypatch.setattr(benchmark, "execute", lambda spec, *rest: started.append(spec.run_id) or finished)
-    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None)
     full = ["run", "--seeds", "0", "1", "--out", str(tmp_path)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *full])
-    benchmark.run(spec_args(tmp_path, **extra))
+    benchmark.run(spec_args(tmp_path))
     subset = ["run", "--seeds", "1", "--algos", "ppo", "--out", str(tmp_path)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *subset])
-    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"], **extra))
-    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"], **extra))  # the same command again adds nothing
+    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"]))
+    benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"]))  # the same command again adds nothing
     assert len(started) == 7 * 2 + 2
     recorded = json.loads((tmp_path / "specs.json").read_text())
     assert len(recorded) == 7 * 2 and {entry["seed"] for entry in recorded} == {0, 1}
@@ -111,8 +112,7 @@ def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
     argv = ["run", "--algos", "ppo", "--seeds", "0", "--params", "policy_kwargs:dict(net_arch=[64, 64])",
             "--variant", "small", "--out", str(tmp_path)]  # fmt: skip
     monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
-    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None)
-    benchmark.run(spec_args(tmp_path, algos=["ppo"], seeds=[0], params=[argv[6]], variant="small", **extra))
+    benchmark.run(spec_args(tmp_path, algos=["ppo"], seeds=[0], params=[argv[6]], variant="small"))
     (line,) = (tmp_path / "command.txt").read_text().splitlines()
     assert shlex.split(line) == ["python", "-m", "sb3_softconstraint.benchmark", *argv]
     (run_folder,) = [path for path in (tmp_path / "runs").iterdir() if path.is_dir()]
@@ -138,17 +138,16 @@ def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path
     monkeypatch.setattr(benchmark, "execute", fake_execute)
     monkeypatch.setattr(benchmark.time, "monotonic", lambda: clock[0])
     monkeypatch.setattr(sys, "argv", ["benchmark", "run"])
-    extra = dict(eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, seeds=[0])
-    benchmark.run(spec_args(tmp_path, max_runs=2, no_start_after=None, **extra))
+    benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=2, no_start_after=None))
     assert trained == [specs[2].run_id, specs[3].run_id]
 
     trained.clear()
-    benchmark.run(spec_args(tmp_path, max_runs=None, no_start_after=50, **extra))  # starts at 0 and 30 min, not 60
+    benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=None, no_start_after=50))  # starts at 0 and 30 min, not 60
     assert trained == [specs[2].run_id, specs[3].run_id]
-    benchmark.run(spec_args(tmp_path, max_runs=0, no_start_after=None, **extra))
+    benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=0, no_start_after=None))
     assert len(trained) == 2
     with pytest.raises(ValueError, match="--max-runs -1"):
-        benchmark.run(spec_args(tmp_path, max_runs=-1, no_start_after=None, **extra))
+        benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=-1, no_start_after=None))
 
 
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
