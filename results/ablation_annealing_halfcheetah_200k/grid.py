@@ -15,7 +15,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from sb3_softconstraint.diagnostics import read_rows
+from sb3_softconstraint.diagnostics import read_updates
 
 
 def main(folder: Path) -> None:
@@ -25,8 +25,7 @@ def main(folder: Path) -> None:
         final = json.loads(path.read_text())
         d0, eps = float(final["params"]["tolerance"]), float(final["params"]["tolerance_growth"])
         cells[(d0, eps)].append(final["final_mean"])
-        rows = read_rows(path.parent / "train.log")
-        updates[eps].append(sum("train/tolerance" in row for row in rows))
+        updates[eps].append(len(read_updates(path.parent / "train.log")))
     d0s = sorted({d0 for d0, _ in cells}, reverse=True)
     epsilons = sorted({eps for _, eps in cells})
     print("| epsilon | tolerance growth over the run | " + " | ".join(f"d_0 = {d0:g}" for d0 in d0s) + " |")
