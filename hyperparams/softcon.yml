@@ -30,29 +30,29 @@ method: &method
 MountainCarContinuous-v0:  # S1: +1 on reaching the goal
   <<: [*common, *method]
   n_timesteps: !!float 3e5
-  demos: demos/MountainCarContinuous-v0/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: MountainCarContinuous-v0   # one trajectory of an intermediate PPO checkpoint
 
 InvertedDoublePendulum-v5:  # S3: +1 per step with the second pole's tip above the threshold
   <<: [*common, *method]
   n_timesteps: !!float 5e5
-  demos: demos/InvertedDoublePendulum-v5/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: InvertedDoublePendulum-v5   # one trajectory of an intermediate PPO checkpoint
 
 Hopper-v5:  # S2: +1 per further metre of forward progress
   <<: [*common, *method]
   n_timesteps: !!float 1e6
-  demos: demos/Hopper-v5/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: Hopper-v5   # one trajectory of an intermediate PPO checkpoint
 
 Walker2d-v5:  # S2: +1 per further metre of forward progress
   <<: [*common, *method]
   n_timesteps: !!float 1e6
-  demos: demos/Walker2d-v5/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: Walker2d-v5   # one trajectory of an intermediate PPO checkpoint
 
 HalfCheetah-v5:  # S2: +1 per further 5 m of forward progress
   <<: [*common, *method]
   n_timesteps: !!float 1e6
-  demos: demos/HalfCheetah-v5/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: HalfCheetah-v5   # one trajectory of an intermediate PPO checkpoint
 
 Ant-v5:  # S2: +1 per further 5 m of forward progress
   <<: [*common, *method]
   n_timesteps: !!float 2e6
-  demos: demos/Ant-v5/imperfect.npz   # one trajectory of an intermediate PPO checkpoint
+  demos: Ant-v5   # one trajectory of an intermediate PPO checkpoint

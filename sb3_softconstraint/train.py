@@ -1,20 +1,7 @@
-"""rl-zoo3's train with our algorithms registered and ``hyperparams/`` as the default configuration.
+"""``python -m sb3_softconstraint.train``, kept for existing commands: the same as ``sb3-softcon train``
+(:mod:`sb3_softconstraint.zoo.train`)."""
 
-    python -m sb3_softconstraint.train --algo softcon --env Hopper-v5
-    python -m sb3_softconstraint.train --algo softcon --env Hopper-v5 -optimize --n-trials 50 \\
-        --storage sqlite:///softcon.db --study-name hopper
-
-Every flag is rl-zoo3's (``python -m sb3_softconstraint.train --help``).
-"""
-
-from rl_zoo3.train import train
-
-from sb3_softconstraint.zoo import run_zoo_entry_point
-
-
-def main() -> None:
-    run_zoo_entry_point(train)
-
+from sb3_softconstraint.zoo.train import main
 
 if __name__ == "__main__":
     main()

@@ -10,13 +10,18 @@ import sys
 import numpy as np
 import pytest
 
-from sb3_softconstraint import benchmark
-from sb3_softconstraint.benchmark import PAPER_TABLE1, RunInProgress, RunSpec, build_specs, execute, report, zoo_run_folder
+from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
+from sb3_softconstraint.paper import TABLE1_ALGOS
+from sb3_softconstraint.tools.benchmark import main as benchmark_main
+from sb3_softconstraint.tools.benchmark import report as reporting
+from sb3_softconstraint.tools.benchmark import run as benchmark
+from sb3_softconstraint.tools.benchmark.report import report
+from sb3_softconstraint.tools.benchmark.run import RunInProgress, RunSpec, build_specs, execute, zoo_run_folder
 
 
 def spec_args(tmp_path, **overrides) -> argparse.Namespace:
     defaults = dict(
-        preset="table1", algos=benchmark.TABLE1_ALGOS, envs=["InvertedDoublePendulum-v5"], seeds=[0, 1], budget=1000,
+        preset="table1", algos=TABLE1_ALGOS, envs=["InvertedDoublePendulum-v5"], seeds=[0, 1], budget=1000,
         params=[], variant=None, out=str(tmp_path),
         # what `benchmark run` reads beyond the specs
         eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None,
@@ -94,8 +99,8 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
     recorded = json.loads((tmp_path / "specs.json").read_text())
     assert len(recorded) == 7 * 2 and {entry["seed"] for entry in recorded} == {0, 1}
     lines = (tmp_path / "command.txt").read_text().splitlines()
-    assert lines == ["python -m sb3_softconstraint.benchmark " + " ".join(full),
-                     "python -m sb3_softconstraint.benchmark " + " ".join(subset)]  # fmt: skip
+    assert lines == ["sb3-softcon benchmark " + " ".join(full),
+                     "sb3-softcon benchmark " + " ".join(subset)]  # fmt: skip
 
 
 def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
@@ -114,7 +119,7 @@ def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
     benchmark.run(spec_args(tmp_path, algos=["ppo"], seeds=[0], params=[argv[6]], variant="small"))
     (line,) = (tmp_path / "command.txt").read_text().splitlines()
-    assert shlex.split(line) == ["python", "-m", "sb3_softconstraint.benchmark", *argv]
+    assert shlex.split(line) == ["sb3-softcon", "benchmark", *argv]
     (run_folder,) = [path for path in (tmp_path / "runs").iterdir() if path.is_dir()]
     assert shlex.split((run_folder / "command.txt").read_text()) == calls[0]
 
@@ -294,20 +299,20 @@ def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     )
     block = "<!-- seeds: results/pilot/seeds.md :: A, 1 steps, default -->\n{}<!-- /seeds -->"
     text = "intro\n" + block.format("| stale | 0 |\n") + "\noutro\n"
-    synced = benchmark.sync_readme(text, tmp_path)
+    synced = reporting.sync_tables(text, tmp_path)
     assert synced == "intro\n" + block.format("| m | s0 |\n|---|---|\n| x | 1 |\n") + "\noutro\n"
-    assert benchmark.sync_readme(synced, tmp_path) == synced
+    assert reporting.sync_tables(synced, tmp_path) == synced
     with pytest.raises(KeyError, match="no section 'C, 3 steps, default'.*A, 1 steps, default, B, 2 steps, default"):
-        benchmark.sync_readme(text.replace("A, 1 steps", "C, 3 steps"), tmp_path)
+        reporting.sync_tables(text.replace("A, 1 steps", "C, 3 steps"), tmp_path)
     with pytest.raises(FileNotFoundError, match="benchmark report --out"):
-        benchmark.sync_readme(text.replace("results/pilot", "results/none"), tmp_path)
+        reporting.sync_tables(text.replace("results/pilot", "results/none"), tmp_path)
     readme = tmp_path / "README.md"
     readme.write_text(text)
     with pytest.raises(SystemExit, match="differ from the seeds.md"):
-        benchmark.main(["readme", "--file", str(readme), "--check"])
-    benchmark.main(["readme", "--file", str(readme)])
+        benchmark_main(["tables", str(readme), "--check"])
+    benchmark_main(["tables", str(readme)])
     assert readme.read_text() == synced
-    benchmark.main(["readme", "--file", str(readme), "--check"])
+    benchmark_main(["tables", str(readme), "--check"])
 
 
 def test_the_readme_tables_are_the_committed_results():
@@ -315,4 +320,4 @@ def test_the_readme_tables_are_the_committed_results():
     readme = benchmark.PROJECT_ROOT / "README.md"
     text = readme.read_text()
     assert text.count("<!-- seeds: ") >= 3
-    assert benchmark.sync_readme(text, readme.parent) == text, "run `python -m sb3_softconstraint.benchmark readme`"
+    assert reporting.sync_tables(text, readme.parent) == text, "run `python -m sb3_softconstraint.benchmark readme`"

@@ -6,7 +6,7 @@ import sys
 import pytest
 from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, Logger
 
-from sb3_softconstraint.diagnostics import read_updates, summarise
+from sb3_softconstraint.tools.diagnostics import read_updates, summarise
 
 
 def _log_both(folder):
@@ -49,7 +49,7 @@ def test_stdout_log_gives_the_rows_of_progress_csv(tmp_path):
 
 def test_cli_plots_one_run_and_a_comparison_and_rejects_bad_logs(tmp_path):
     text, table = _log_both(tmp_path)
-    command = [sys.executable, "-m", "sb3_softconstraint.diagnostics"]
+    command = [sys.executable, "-m", "sb3_softconstraint.tools.diagnostics"]
     subprocess.run(command + [str(table), "--out", str(tmp_path / "one.png")], check=True)
     subprocess.run(command + [str(text), str(table), "--labels", "a", "b", "--out", str(tmp_path / "two.png")], check=True)
     assert (tmp_path / "one.png").stat().st_size > 0 and (tmp_path / "two.png").stat().st_size > 0
@@ -77,7 +77,7 @@ def test_summary_counts_cases_line_search_and_active_constraint(tmp_path):
 
 def test_one_run_plot_reads_episode_statistics_from_every_dump(tmp_path):
     """An evaluation dumps mid-rollout with the last update's train/ keys and no rollout/ keys."""
-    from sb3_softconstraint.diagnostics import plot_progress
+    from sb3_softconstraint.tools.diagnostics import plot_progress
 
     text = tmp_path / "train.log"
     with open(text, "w") as stream:

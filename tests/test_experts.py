@@ -14,17 +14,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.common.policies import ObservationPrefix, load_policy
+from sb3_softconstraint.common.rollout import rollout
 from sb3_softconstraint.envs import make_sparse_env
-from sb3_softconstraint.experts import (
-    HYPERPARAM_PRESETS,
-    LinearDecay,
-    ObservationPrefix,
-    _ppo_kwargs,
-    checkpoint_schedule,
-    load_policy,
-    main,
-    rollout,
-)
+from sb3_softconstraint.tools.experts import HYPERPARAM_PRESETS, LinearDecay, _ppo_kwargs, checkpoint_schedule, main
 
 ENV = "InvertedDoublePendulum-v5"
 
@@ -178,6 +171,6 @@ def test_policy_obs_dims_makes_the_policy_ignore_the_later_entries(tmp_path: Pat
     torch.testing.assert_close(values[0], values[1])
     assert not np.allclose(actions[0], actions[2])  # the kept entries still matter
     config = json.loads((run_dir / "config.json").read_text())
-    assert config["hyperparams"]["policy_kwargs"]["features_extractor_class"].endswith("experts.ObservationPrefix")
+    assert config["hyperparams"]["policy_kwargs"]["features_extractor_class"].endswith("policies.ObservationPrefix")
     with pytest.raises(ValueError, match="--policy-obs-dims 12"):
         _train(tmp_path / "too_many", 1024, "--policy-obs-dims", "12")

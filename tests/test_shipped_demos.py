@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.common.policies import load_policy
+from sb3_softconstraint.common.rollout import rollout
 from sb3_softconstraint.envs import make_sparse_env
-from sb3_softconstraint.experts import DEMO_RETURNS, load_policy, rollout
+from sb3_softconstraint.paper import DEMO_RETURNS
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
 DEMO_FILES = {"imperfect": 1, "imperfect_many": 5_000, "expert": 5_000}  # minimum pairs of each file

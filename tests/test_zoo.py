@@ -24,9 +24,12 @@ from rl_zoo3 import hyperparams_opt
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
 
-from sb3_softconstraint.zoo import COST_CRITICS, HYPERPARAMS_DIR, register
+from sb3_softconstraint.shipped import data_dir
+from sb3_softconstraint.zoo import register
+from sb3_softconstraint.zoo.samplers import COST_CRITICS
 
 REPO = Path(__file__).resolve().parent.parent
+HYPERPARAMS_DIR = data_dir("hyperparams")
 IDP = "InvertedDoublePendulum-v5"
 TASKS = ("MountainCarContinuous-v0", IDP, "Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
 GUIDED = ("softcon", "mmd_il", "pretrain", "pofd", "penalty", "penalty_ann")
@@ -247,15 +250,13 @@ def build_from_config(
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("algo", EVERY_ALGO)
 def test_every_config_builds_its_model(algo, task, tmp_path, monkeypatch):
-    monkeypatch.chdir(REPO)  # the ymls name the demos relative to the repository root
+    monkeypatch.chdir(tmp_path)  # the ymls name the shipped demos by handle: any folder works
     entries = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
     assert task in entries, f"hyperparams/{algo}.yml has no {task}"
     demos = entries[task].get("demos")
     custom = None
     if algo in GUIDED:
-        assert demos == f"demos/{task}/imperfect.npz"
-        # Demos still being recorded: build everything else (the file is checked by test_shipped_demos).
-        custom = None if (REPO / demos).is_file() else {"demos": None}
+        assert demos == task  # the shipped imperfect demo's handle
     else:
         assert demos is None
     model, manager = build_from_config(algo, task, tmp_path, custom)
@@ -308,7 +309,6 @@ def test_a_failing_trial_does_not_end_the_sweep(tmp_path, monkeypatch):
     monkeypatch.setitem(hyperparams_opt.HYPERPARAMS_SAMPLER, "softcon", constructor_rejecting_first_trial(sample, [0]))
     args = optimize_args("softcon", tmp_path, storage, seed)
     conf = ["--conf-file", str(HYPERPARAMS_DIR / "softcon.yml"), "--num-threads", "1"]
-    monkeypatch.chdir(REPO)  # where the yml's demo path is relative to
     monkeypatch.setattr(sys, "argv", ["train", *conf, *args])
     train()  # without sb3_softconstraint.zoo's fix, the ValueError ends the sweep here
     study = optuna.load_study(

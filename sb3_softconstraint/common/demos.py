@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_softconstraint import shipped
+
 __all__ = ["Demonstrations", "NPZ_KEYS"]
 
 #: Keys of the ``.npz`` / dict format; ``rews`` is optional.
@@ -283,6 +285,8 @@ class Demonstrations:
                   the dataset's own spaces are used for the check;
                 - a path (``str`` or ``os.PathLike``) to an ``.npz`` archive with the keys ``obs``, ``acts``,
                   ``episode_starts`` and optionally ``rews``; the ``.npz`` suffix may be omitted;
+                - a shipped demonstration's handle, ``"<task>"`` or ``"<task>/<kind>"`` (e.g. ``"Hopper-v5"``,
+                  ``"Hopper-v5/expert"``; see :mod:`sb3_softconstraint.shipped`), from any folder;
                 - a mapping with those keys;
                 - a trajectory object or a sequence of them, each with ``obs`` (T+1 or T rows) and ``acts``
                   (T rows) attributes and an optional ``rews`` attribute (T rows). With T+1 observations the
@@ -307,7 +311,11 @@ class Demonstrations:
             if observation_space is None and action_space is None:
                 observation_space, action_space = dataset_spaces
         elif isinstance(source, (str, os.PathLike)):
-            demos = _load_npz(source)
+            handle = shipped.demo_handle(source)
+            if handle is None:
+                demos = _load_npz(source)
+            else:  # a shipped demo keeps its handle as source, so a saved model finds it on any machine
+                demos = dataclasses.replace(_load_npz(shipped.resolve_demo_handle(handle)), source=handle)
         elif isinstance(source, Mapping):
             demos = cls._from_mapping(source, where="the given mapping")
         elif hasattr(source, "obs") and hasattr(source, "acts"):
@@ -645,7 +653,11 @@ def _load_npz(path: str | os.PathLike) -> Demonstrations:
     if not path.exists() and path.suffix != ".npz" and path.with_name(path.name + ".npz").exists():
         path = path.with_name(path.name + ".npz")
     if not path.exists():
-        raise FileNotFoundError(f"demonstration file '{path}' does not exist: check the path, or {_RECORD_HINT}")
+        raise FileNotFoundError(
+            f"demonstration file '{path}' does not exist: check the path, name a shipped demo by its handle "
+            f"('<task>' or '<task>/<kind>', tasks {shipped.shipped_tasks()}, kinds {list(shipped.DEMO_KINDS)}), "
+            f"or {_RECORD_HINT}"
+        )
     if path.is_dir():
         raise ValueError(
             f"'{path}' is a directory, not an .npz file: pass the .npz file, or 'minari:{path}' for a Minari dataset directory"

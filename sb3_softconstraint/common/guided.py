@@ -9,11 +9,9 @@ diagnostics. A subclass only says which step to take from the linearised problem
 """
 
 import copy
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, partial
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -93,20 +91,6 @@ class StepProposal:
     accept: Callable[[float, float, float], bool]
     case: str
     info: dict[str, float] = field(default_factory=dict)
-
-
-#: the project checkout, where the shipped demos live (``demos/<task>/...``)
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-
-
-def _in_checkout(source: DemoSource) -> DemoSource:
-    """A relative demo path missing from the working directory is looked up in the project checkout too, so the
-    shipped hyperparameter files (``demos: demos/<task>/imperfect.npz``) work from any directory."""
-    if isinstance(source, str | os.PathLike) and not str(source).startswith("minari:"):
-        path = Path(source)
-        if not path.is_absolute() and not path.exists() and (PROJECT_ROOT / path).exists():
-            return str(PROJECT_ROOT / path)
-    return source
 
 
 class _RewardWatch:
@@ -303,7 +287,7 @@ class DemoGuidedTRPO(TRPO):
                     f"{type(self).__name__} has no demonstrations: pass demos=... to the constructor, to load(path, "
                     "env=env, demos=...), or call model.set_demos(...) before learn()"
                 )
-            demos = Demonstrations.load(_in_checkout(source), self.observation_space, self.action_space)
+            demos = Demonstrations.load(source, self.observation_space, self.action_space)
             self._demo_data = demos
             if demos.source is not None:
                 self.demos_reference = demos.source

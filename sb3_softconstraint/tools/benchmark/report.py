@@ -1,0 +1,249 @@
+"""Reporting a benchmark grid: tables beside the paper's Table 1, rliable's IQM, learning curves.
+
+``report`` writes ``runs.csv`` (every run), ``table.md`` (mean +- std over seeds per method and task,
+the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), ``iqm.md`` / ``iqm.json``
+(rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random))
+and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``tables`` keeps the result tables quoted
+in the docs equal to the ``seeds.md`` they come from.
+"""
+
+import argparse
+import csv
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_softconstraint import shipped
+from sb3_softconstraint.paper import DEMO_RETURNS as PAPER_DEMO_RETURN
+from sb3_softconstraint.paper import METHOD_NAMES
+from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
+from sb3_softconstraint.tools.benchmark.run import RunSpec, zoo_run_folder
+
+
+def load_records(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(path.read_text()) for path in sorted((out / "runs").glob("*/final_eval.json"))]
+
+
+def random_returns() -> dict[str, float]:
+    """Random-policy dense returns per task, from the committed calibration (``demos/calibration.json``)."""
+    data = shipped.calibration()
+    return {env: entry["random_policy"]["dense_mean"] for env, entry in data.items() if "random_policy" in entry}
+
+
+def demo_returns() -> dict[str, float]:
+    """Our shipped imperfect demo's return per task (from its manifest)."""
+    result = {}
+    for manifest in shipped.data_dir("demos").glob("*/manifest.json"):
+        data = json.loads(manifest.read_text())
+        value = data.get("imperfect", {}).get("mean_return")
+        if value is not None:
+            result[data.get("env", manifest.parent.name)] = float(value)
+    return result
+
+
+def write_table(records: list[dict[str, Any]], out: Path) -> None:
+    groups: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {}
+    for record in records:
+        groups.setdefault((record["env"], record["variant"], record["algo"], record["budget"]), []).append(record)
+    demos = demo_returns()
+    lines = [
+        "| task | budget | variant | method | seeds | ours: mean +- std | paper Table 1 | steps/s (wall) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, variant, algo, budget), group in sorted(groups.items()):
+        finals = [record["final_mean"] for record in group]
+        paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
+        paper_text = f"{paper[0]:.2f} +- {paper[1]:.2f}" if paper else "-"
+        speed = np.mean([record["steps_per_s"] for record in group])
+        lines.append(
+            f"| {env} | {budget:,} | {variant} | {METHOD_NAMES.get(algo, algo)} | {len(group)} | "
+            f"{np.mean(finals):.2f} +- {np.std(finals):.2f} | {paper_text} | {speed:.0f} |"
+        )
+    shown = [f"{env} {demos[env]:.2f} / {PAPER_DEMO_RETURN[env]:.2f}" for env in sorted(demos) if env in PAPER_DEMO_RETURN]
+    lines += ["", "Demo returns (ours / paper): " + ", ".join(shown)]
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def _short(value: float) -> str:
+    return f"{value:.1f}" if abs(value) < 100 else f"{value:.0f}"
+
+
+def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
+    """``seeds.md``: every run's final return by seed per task, budget and variant (best mean first), with the IQM of
+    the demo-normalised return on that task alone."""
+    groups: dict[tuple[str, int, str], dict[str, dict[int, float]]] = {}
+    for record in records:
+        key = (record["env"], record["budget"], record["variant"])
+        groups.setdefault(key, {}).setdefault(record["algo"], {})[int(record["seed"])] = float(record["final_mean"])
+    randoms, demos = random_returns(), demo_returns()
+    lines = []
+    for (env, budget, variant), methods in sorted(groups.items()):
+        seeds = sorted({seed for finals in methods.values() for seed in finals})
+        iqm: dict[str, tuple[float, float, float]] = {}
+        if env in demos:  # this task alone, normalised as in iqm.md
+            low = randoms.get(env, 0.0)
+            iqm = iqm_intervals({algo: (np.array([list(finals.values())]).T - low) / (demos[env] - low)
+                                 for algo, finals in sorted(methods.items())})  # fmt: skip
+        lines += [f"### {env}, {budget:,} steps, {variant}", ""]
+        head = " | ".join(f"seed {seed}" for seed in seeds)
+        lines.append(f"| method | {head} | mean +- std (runs) | IQM [95% CI] | paper Table 1 |")
+        lines.append("|---|" + "---|" * len(seeds) + "---|---|---|")
+        for algo, finals in sorted(methods.items(), key=lambda item: -np.mean(list(item[1].values()))):
+            values = np.array(list(finals.values()))
+            paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
+            cells = " | ".join(_short(finals[seed]) if seed in finals else "-" for seed in seeds)
+            interval = f"{iqm[algo][0]:.2f} [{iqm[algo][1]:.2f}, {iqm[algo][2]:.2f}]" if algo in iqm else "-"
+            lines.append(
+                f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {_short(values.mean())} +- {_short(values.std())} "
+                f"({len(values)}) | {interval} | {f'{paper[0]:.2f} +- {paper[1]:.2f}' if paper else '-'} |"
+            )
+        lines.append("")
+    (out / "seeds.md").write_text("\n".join(lines))
+
+
+def iqm_intervals(scores: dict[str, np.ndarray]) -> dict[str, tuple[float, float, float]]:
+    """rliable's IQM and 95% stratified-bootstrap interval per method; ``scores[method]`` is (runs, tasks)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    return {algo: (float(point[algo][0]), float(intervals[algo][0][0]), float(intervals[algo][1][0])) for algo in scores}
+
+
+def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
+    """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
+    randoms, demos = random_returns(), demo_returns()
+    table1 = [record for record in records if record["variant"] == "default" and record["env"] in demos]
+    envs = sorted({record["env"] for record in table1})
+    scores: dict[str, np.ndarray] = {}
+    for algo in sorted({record["algo"] for record in table1}):
+        per_env = []
+        for env in envs:
+            finals = [r["final_mean"] for r in table1 if r["algo"] == algo and r["env"] == env]
+            low = randoms.get(env, 0.0)
+            per_env.append([(value - low) / (demos[env] - low) for value in finals])
+        n_seeds = min(len(values) for values in per_env)
+        if n_seeds == 0:
+            continue
+        scores[algo] = np.array([values[:n_seeds] for values in per_env]).T  # (runs, tasks)
+    if not scores:
+        return
+    estimates = iqm_intervals(scores)
+    result = {algo: {"iqm": estimates[algo][0], "ci95": list(estimates[algo][1:]), "runs_per_task": int(scores[algo].shape[0])}
+              for algo in scores}  # fmt: skip
+    (out / "iqm.json").write_text(json.dumps({"tasks": envs, "normalisation": "(R - random) / (demo - random)",
+                                              "methods": result}, indent=2) + "\n")  # fmt: skip
+    lines = ["| method | IQM of normalised return | 95% CI | runs per task |", "|---|---|---|---|"]
+    for algo, value in sorted(result.items(), key=lambda item: -item[1]["iqm"]):
+        low, high = value["ci95"]
+        name, runs = METHOD_NAMES.get(algo, algo), value["runs_per_task"]
+        lines.append(f"| {name} | {value['iqm']:.3f} | [{low:.3f}, {high:.3f}] | {runs} |")
+    lines.append(f"\nTasks: {', '.join(envs)}; normalisation (R - random) / (demo - random).")
+    (out / "iqm.md").write_text("\n".join(lines) + "\n")
+
+
+def write_curves(records: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for env in sorted({record["env"] for record in records}):
+        figure, axis = plt.subplots(figsize=(7, 4.5))
+        series: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        for record in records:
+            if record["env"] != env:
+                continue
+            spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
+            path = zoo_run_folder(out / "runs" / spec.run_id, spec) / "evaluations.npz"
+            if path.exists():
+                data = np.load(path)
+                label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
+                series.setdefault(label, []).append((data["timesteps"], data["results"].mean(axis=1)))
+        for label, runs in sorted(series.items()):
+            length = min(len(steps) for steps, _ in runs)
+            steps = runs[0][0][:length]
+            values = np.array([returns[:length] for _, returns in runs])
+            axis.plot(steps, values.mean(axis=0), label=f"{label} ({len(runs)})")
+            if len(runs) > 1:
+                axis.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.15)
+        if env in PAPER_DEMO_RETURN:
+            axis.axhline(PAPER_DEMO_RETURN[env], color="grey", linestyle="--", linewidth=1, label="paper's demo return")
+        axis.set(title=f"{env} (sparse reward; dense evaluation return)", xlabel="environment steps", ylabel="return")
+        axis.legend(fontsize=7)
+        figure.tight_layout()
+        figure.savefig(out / f"curves_{env}.png", dpi=110)
+        plt.close(figure)
+
+
+def report(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    records = load_records(out)
+    if not records:
+        raise SystemExit(f"no finished runs under {out / 'runs'}")
+    columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
+               "steps_per_s", "train_wall_s", "mujoco"]  # fmt: skip
+    with open(out / "runs.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        # the MuJoCo version a run trained under; empty for runs finished before final_eval.json kept versions
+        writer.writerows({**record, "mujoco": record.get("versions", {}).get("mujoco", "")} for record in records)
+    write_table(records, out)
+    write_seed_table(records, out)
+    write_iqm(records, out)
+    write_curves(records, out)
+    print((out / "table.md").read_text())
+
+
+#: a block of a Markdown page kept equal to one section of a results folder's seeds.md (``benchmark tables``);
+#: PATH is relative to the page's folder
+TABLE_BLOCK = re.compile(r"(<!-- seeds: (?P<path>\S+) :: (?P<heading>[^>]+?) -->\n)(?P<body>.*?)(<!-- /seeds -->)", re.S)
+
+
+def seed_table_section(path: Path, heading: str) -> str:
+    """The table under ``### <heading>`` in a seeds.md."""
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: run `sb3-softcon benchmark report --out {path.parent}` first")
+    sections = {
+        block.split("\n", 1)[0].strip(): block.split("\n", 1)[1].strip() + "\n" for block in path.read_text().split("### ")[1:]
+    }
+    if heading not in sections:
+        raise KeyError(f"{path} has no section {heading!r}; it has: {', '.join(sections)}")
+    return sections[heading]
+
+
+def sync_tables(text: str, root: Path) -> str:
+    """``text`` with every ``<!-- seeds: PATH :: HEADING -->`` ... ``<!-- /seeds -->`` block refilled from PATH."""
+    return TABLE_BLOCK.sub(
+        lambda m: m.group(1) + seed_table_section(root / m.group("path"), m.group("heading")) + m.group(5), text
+    )
+
+
+def pages_with_tables(files: list[str]) -> list[Path]:
+    """The given Markdown files, or README.md and every page under docs/ of the working directory."""
+    if files:
+        return [Path(file) for file in files]
+    return [path for path in [Path("README.md"), *sorted(Path("docs").rglob("*.md"))] if path.is_file()]
+
+
+def tables(args: argparse.Namespace) -> None:
+    pages = pages_with_tables(args.files)
+    if not pages:
+        raise SystemExit("no Markdown pages found: run from the checkout's top folder or name the files")
+    stale = []
+    for path in pages:
+        text = path.read_text()
+        synced = sync_tables(text, path.parent)
+        if synced == text:
+            continue
+        if args.check:
+            stale.append(str(path))
+        else:
+            path.write_text(synced)
+            print(f"{path}: {len(TABLE_BLOCK.findall(text))} result tables refreshed")
+    if stale:
+        raise SystemExit(f"result tables differ from the seeds.md they quote in: {', '.join(stale)}; "
+                         "run `sb3-softcon benchmark tables`")  # fmt: skip
