@@ -2,7 +2,7 @@
 - - - algo
     - penalty_ann
   - - conf_file
-    - /work/main/hyperparams/penalty_ann.yml
+    - hyperparams/penalty_ann.yml
   - - device
     - auto
   - - env

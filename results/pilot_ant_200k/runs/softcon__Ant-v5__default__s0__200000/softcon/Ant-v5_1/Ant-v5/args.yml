@@ -2,7 +2,7 @@
 - - - algo
     - softcon
   - - conf_file
-    - /work/main/hyperparams/softcon.yml
+    - hyperparams/softcon.yml
   - - device
     - auto
   - - env

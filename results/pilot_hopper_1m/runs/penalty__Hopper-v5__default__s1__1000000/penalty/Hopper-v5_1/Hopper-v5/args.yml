@@ -2,7 +2,7 @@
 - - - algo
     - penalty
   - - conf_file
-    - /work/main/hyperparams/penalty.yml
+    - hyperparams/penalty.yml
   - - device
     - auto
   - - env

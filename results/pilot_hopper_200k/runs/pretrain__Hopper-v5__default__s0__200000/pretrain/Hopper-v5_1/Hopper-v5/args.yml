@@ -2,7 +2,7 @@
 - - - algo
     - pretrain
   - - conf_file
-    - /work/main/hyperparams/pretrain.yml
+    - hyperparams/pretrain.yml
   - - device
     - auto
   - - env

@@ -2,7 +2,7 @@
 - - - algo
     - ppo
   - - conf_file
-    - /work/main/hyperparams/ppo.yml
+    - hyperparams/ppo.yml
   - - device
     - auto
   - - env

@@ -2,7 +2,7 @@
 - - - algo
     - mmd_il
   - - conf_file
-    - /work/main/hyperparams/mmd_il.yml
+    - hyperparams/mmd_il.yml
   - - device
     - auto
   - - env

@@ -2,7 +2,7 @@
 - - - algo
     - pofd
   - - conf_file
-    - /work/main/hyperparams/pofd.yml
+    - hyperparams/pofd.yml
   - - device
     - auto
   - - env

@@ -2,7 +2,7 @@
 - - - algo
     - trpo
   - - conf_file
-    - /work/main/hyperparams/trpo.yml
+    - hyperparams/trpo.yml
   - - device
     - auto
   - - env
