@@ -121,7 +121,7 @@ def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
     (line,) = (tmp_path / "command.txt").read_text().splitlines()
     assert shlex.split(line) == ["sb3-softcon", "benchmark", *argv]
     (run_folder,) = [path for path in (tmp_path / "runs").iterdir() if path.is_dir()]
-    assert shlex.split((run_folder / "command.txt").read_text()) == calls[0]
+    assert shlex.split((run_folder / "command.txt").read_text()) == ["python", *calls[0][1:]]
 
 
 def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path, monkeypatch):

@@ -9,9 +9,11 @@ the shipped ``hyperparams/<algo>.yml`` (:func:`sb3_softconstraint.shipped.hyperp
 """
 
 import functools
+import os
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import optuna
@@ -102,7 +104,11 @@ def default_conf_file(argv: list[str]) -> list[str]:
         elif arg.startswith("--algo="):
             algo = arg.split("=", 1)[1]
     path = shipped.hyperparams_file(algo)
-    return [*argv, "--conf-file", str(path)] if path is not None else argv
+    if path is None:
+        return argv
+    # relative inside the working directory (a checkout), so the run's logs do not name the machine's folders
+    inside = path.resolve().is_relative_to(Path.cwd().resolve())
+    return [*argv, "--conf-file", os.path.relpath(path) if inside else str(path)]
 
 
 def default_num_threads(argv: list[str]) -> list[str]:

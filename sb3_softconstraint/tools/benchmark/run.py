@@ -252,7 +252,8 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
     folder.mkdir(parents=True)
     owner.write_text(json.dumps({"pid": os.getpid()}) + "\n")
     command = train_command(spec, folder, eval_freq, eval_episodes)
-    (folder / "command.txt").write_text(shlex.join(command) + "\n")  # quoted: pastes back into a shell
+    # quoted: pastes back into a shell; "python" for this interpreter's path, which names the machine
+    (folder / "command.txt").write_text(shlex.join(["python", *command[1:]]) + "\n")
     versions = package_versions()  # read as the run starts: what it trains under
     try:
         start = time.perf_counter()
