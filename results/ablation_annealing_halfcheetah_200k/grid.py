@@ -15,7 +15,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from sb3_softconstraint.diagnostics import read_updates
+from sb3_softconstraint.tools.diagnostics import read_updates
 
 
 def main(folder: Path) -> None:

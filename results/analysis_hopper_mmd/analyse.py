@@ -30,8 +30,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_softconstraint.common.mmd import mmd2
+from sb3_softconstraint.common.policies import load_policy
+from sb3_softconstraint.common.rollout import rollout
 from sb3_softconstraint.envs import make_sparse_env
-from sb3_softconstraint.experts import load_policy, rollout
 from sb3_softconstraint.zoo import register
 
 ENV = "Hopper-v5"

@@ -11,7 +11,8 @@ import sys
 
 import gymnasium as gym
 
-from sb3_softconstraint.experts import load_policy, rollout
+from sb3_softconstraint.common.policies import load_policy
+from sb3_softconstraint.common.rollout import rollout
 
 N_EPISODES = 5
 FIRST_SEED = 10000

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import optuna
 
-from sb3_softconstraint.zoo import convert_params
+from sb3_softconstraint.zoo.samplers import convert_params
 
 
 def _param_word(key: str, value: object) -> str:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_softconstraint.benchmark import DEMO_ROOT
-from sb3_softconstraint.diagnostics import read_rows
+from sb3_softconstraint.shipped import data_dir
+from sb3_softconstraint.tools.diagnostics import read_rows
 
 
 def _series(rows: list[dict[str, str]], key: str) -> np.ndarray:
@@ -29,7 +29,7 @@ def _series(rows: list[dict[str, str]], key: str) -> np.ndarray:
 
 def main(folder: Path) -> None:
     finals = sorted(folder.glob("runs/*/final_eval.json"))
-    calibration = json.loads((DEMO_ROOT / "calibration.json").read_text())
+    calibration = json.loads((data_dir("demos") / "calibration.json").read_text())
     for env in sorted({json.loads(path.read_text())["env"] for path in finals}):
         random_length = calibration.get(env, {}).get("random_policy", {}).get("mean_length")
         if random_length is not None:

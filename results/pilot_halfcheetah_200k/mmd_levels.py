@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_softconstraint.diagnostics import read_updates
+from sb3_softconstraint.tools.diagnostics import read_updates
 
 
 def row(final_path: Path) -> str | None:

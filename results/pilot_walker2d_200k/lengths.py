@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_softconstraint.benchmark import DEMO_ROOT
 from sb3_softconstraint.common.demos import Demonstrations
-from sb3_softconstraint.diagnostics import read_rows
+from sb3_softconstraint.shipped import data_dir
+from sb3_softconstraint.tools.diagnostics import read_rows
 
 TIME_LIMIT = 1000  # Walker2d-v5, Hopper-v5, HalfCheetah-v5, Ant-v5 and InvertedDoublePendulum-v5 in Gymnasium
 
@@ -31,7 +31,7 @@ def main(folder: Path) -> None:
     finals = sorted(folder.glob("runs/*/final_eval.json"))
     envs = sorted({json.loads(path.read_text())["env"] for path in finals})
     for env in envs:
-        demo = Demonstrations.load(DEMO_ROOT / env / "imperfect.npz")
+        demo = Demonstrations.load(data_dir("demos") / env / "imperfect.npz")
         print(f"{env} imperfect demo: {len(demo)} pairs in {demo.n_episodes} trajectory\n")
     print(
         "| run | final return (50 ep.) | first eval: length / return | last eval: length / return "
