@@ -1,6 +1,7 @@
 """SoftConstraintTRPO: reinforcement learning from imperfect demonstrations under soft expert guidance."""
 
 from collections.abc import Sequence
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -9,7 +10,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
-from sb3_softconstraint.common.trust_region import trust_region_step
+from sb3_softconstraint.common.trust_region import line_search_accepts, trust_region_step
 
 SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraintTRPO")
 
@@ -210,14 +211,12 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             return proposal
 
         # The dual's solution x = (v - nu w) / lambda (paper eq. solution), or TRPO's step where the
-        # constraint does not bind; the line search keeps the predicted MMD^2 within the slack.
-        slack = max(-violation, 0.0)
-
-        def improves_within_constraint(reward_gain: float, mmd2_change: float, kl: float) -> bool:
-            return kl <= delta and reward_gain > 0 and mmd2_change <= slack
-
+        # constraint does not bind. CPO's line-search rule (DESIGN §3, see line_search_accepts): KL <= delta,
+        # predicted MMD^2 change <= max(-c, 0), and a reward gain only while the constraint holds (c <= 0);
+        # while it is violated the linearised optimum may lower the reward surrogate.
+        accept = partial(line_search_accepts, step.case, c=violation, delta=delta)
         direction = step.alpha * problem.v + step.beta * problem.w
-        return StepProposal(direction, improves_within_constraint, step.case, info)
+        return StepProposal(direction, accept, step.case, info)
 
     def _after_update(self) -> None:
         # Soft constraint: the tolerance grows every update (paper eq. 4).

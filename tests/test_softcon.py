@@ -1,6 +1,7 @@
 """Behaviour of SoftConstraintTRPO on tiny budgets (Pendulum and CartPole, small networks)."""
 
 import json
+import math
 import zipfile
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from helpers import (
     TRPO_COMPARISON,
     actor_vector,
     assert_same_step,
+    collect_one_batch,
     controller_demos,
     csv_logged,
     read_progress,
@@ -20,6 +22,7 @@ from helpers import (
 )
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
 from sb3_softconstraint import SoftConstraintTRPO
@@ -238,3 +241,116 @@ def test_batches_without_reward_take_the_recovery_step(pendulum_demos, tmp_path)
     assert rows and all(row["train/batch_has_reward"] == "0.0" for row in rows)
     assert {row["train/step_case"] for row in rows} == {"no_reward"}
     assert all(float(row["train/predicted_mmd2_change"]) < 0 for row in rows if row["train/is_line_search_success"] == "1.0")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The line search on a synthetic linearised problem: H = I in two dimensions, exact linear surrogates
+# ---------------------------------------------------------------------------------------------------------
+def _synthetic_problem(q: float, r: float, s: float, reward_sign: float = 1.0):
+    """g, b with g.g = q, g.b = r, b.b = s and H = I; the surrogates are exactly linear, the KL exactly quadratic.
+
+    ``reward_sign = -1`` makes the evaluated reward surrogate disagree with g (every point lowers it)."""
+    from sb3_softconstraint.common.guided import LinearisedProblem
+
+    g = th.tensor([math.sqrt(q), 0.0], dtype=th.float64)
+    b_first = r / math.sqrt(q)
+    b = th.tensor([b_first, math.sqrt(s - b_first**2)], dtype=th.float64)
+    theta = th.nn.Parameter(th.tensor([0.3, -0.2], dtype=th.float64))
+    theta_k = theta.detach().clone()
+
+    def evaluate() -> tuple[float, float, float]:
+        x = theta.detach() - theta_k
+        return reward_sign * float(g @ x), float(b @ x), 0.5 * float(x @ x)
+
+    problem = LinearisedProblem([theta], g, b, lambda vec: vec.clone(), lambda vec: vec.clone(), evaluate, True)
+    return problem, theta, theta_k
+
+
+def _pinned_violation(model, c: float) -> float:
+    """Set d_k so that the violation is c for mmd2_now = 1; returns mmd2_now."""
+    model.current_tolerance_ = 1.0
+    return 1.0 + c
+
+
+def test_line_search_violated_constraint_accepts_lower_reward(pendulum_demos):
+    """c > 0, feasible: the linearised optimum lowers the reward surrogate (q = 1, r = 0.9, s = 1,
+    c = 0.9 sqrt(2 delta s): g.x = -0.088) and CPO accepts it, since it only asks b.x <= max(-c, 0) = 0."""
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, target_kl=0.01, **TINY)
+    model.set_logger(configure(None, []))
+    delta = model.target_kl
+    q, r, s = 1.0, 0.9, 1.0
+    c = 0.9 * math.sqrt(2 * delta * s)
+    problem, theta, theta_k = _synthetic_problem(q, r, s)
+    proposal = model._choose_step(problem, _pinned_violation(model, c))
+    assert proposal.case == "constrained"
+    x = proposal.direction
+    assert float(problem.g @ x) == pytest.approx(-0.088, abs=5e-4)  # the issue's number
+    assert float(problem.b @ x) == pytest.approx(-c, rel=1e-9)
+    accepted, shrinks, kl = model._line_search(problem, proposal)
+    assert accepted and shrinks <= 1 and kl <= delta
+    assert not th.equal(theta.detach(), theta_k)
+    assert model.logger.name_to_value["train/reward_surrogate_gain"] < 0
+    assert model.logger.name_to_value["train/predicted_mmd2_change"] < 0
+
+
+def test_line_search_violated_constraint_rejects_mmd_increase(pendulum_demos):
+    """c > 0: a point whose evaluated MMD^2 change is positive is rejected whatever the reward gain."""
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, target_kl=0.01, **TINY)
+    model.set_logger(configure(None, []))
+    delta = model.target_kl
+    problem, theta, theta_k = _synthetic_problem(1.0, 0.9, 1.0)
+    proposal = model._choose_step(problem, _pinned_violation(model, 0.5 * math.sqrt(2 * delta)))
+    flipped = type(proposal)(-proposal.direction, proposal.accept, proposal.case, proposal.info)  # b.x > 0
+    accepted, shrinks, _ = model._line_search(problem, flipped)
+    assert not accepted and shrinks == model.line_search_max_iter
+    assert th.equal(theta.detach(), theta_k)
+
+
+@pytest.mark.parametrize("reward_sign, expect_accepted", [(1.0, True), (-1.0, False)])
+def test_line_search_satisfied_constraint_needs_reward_gain(pendulum_demos, reward_sign, expect_accepted):
+    """c <= 0 (constraint satisfied now): a constrained point must also raise the reward surrogate."""
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, target_kl=0.01, **TINY)
+    model.set_logger(configure(None, []))
+    delta = model.target_kl
+    q, r, s = 1.0, 0.9, 1.0
+    c = -0.5 * math.sqrt(2 * delta * s)  # the constraint cuts the trust region
+    problem, theta, theta_k = _synthetic_problem(q, r, s, reward_sign)
+    proposal = model._choose_step(problem, _pinned_violation(model, c))
+    assert proposal.case == "constrained" and proposal.info["lagrange_nu"] > 0
+    accepted, _, _ = model._line_search(problem, proposal)
+    assert accepted == expect_accepted
+    assert th.equal(theta.detach(), theta_k) != expect_accepted
+
+
+class _ViolatedTRPO(SoftConstraintTRPO):
+    """Pins d_k each update so that the constraint is violated but feasible, c = kappa sqrt(2 delta s), with
+    kappa^2 = 1 - r_hat^2 / 2 (r_hat the H^-1-cosine of g and b): for r_hat > 0 the linearised optimum then
+    lowers the reward surrogate, g.x = sqrt(2 delta q) r_hat (sqrt((1 - r_hat^2) / 2) - kappa) < 0."""
+
+    r_hat = math.nan
+
+    def _choose_step(self, problem, mmd2_now):
+        self.r_hat = problem.r / math.sqrt(problem.q * problem.s)
+        kappa = math.sqrt(1.0 - self.r_hat**2 / 2.0)
+        self.current_tolerance_ = mmd2_now - kappa * math.sqrt(2.0 * self.target_kl * problem.s)
+        return super()._choose_step(problem, mmd2_now)
+
+
+def test_model_constrained_step_with_violation_is_accepted(pendulum_demos):
+    """Model level: a constrained step with c > 0 whose linearised optimum lowers the reward surrogate goes
+    through the line search and is taken (the old rule, a reward gain on every constrained step, kept theta_k)."""
+    for seed in range(10):
+        model = _ViolatedTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=seed, **TRPO_COMPARISON)
+        collect_one_batch(model)
+        before = actor_vector(model).clone()
+        model.train()
+        if model.r_hat > 0.1:
+            break
+    else:
+        pytest.fail("no seed gave a reward gradient aligned with the MMD^2 gradient")
+    logged = model.logger.name_to_value
+    assert logged["train/step_case"] == "constrained" and logged["train/constraint_violation"] > 0
+    assert logged["train/is_line_search_success"] == 1.0
+    assert logged["train/predicted_mmd2_change"] <= 0
+    assert logged["train/reward_surrogate_gain"] < 0
+    assert not th.equal(actor_vector(model), before)

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from sb3_softconstraint.common.trust_region import TrustRegionStep, trust_region_step
+from sb3_softconstraint.common.trust_region import TrustRegionStep, line_search_accepts, trust_region_step
 
 N_PER_CATEGORY = 60  # four categories of c -> 240 instances
 BOUNDARY_SKIP = 1e-6  # instances this close to a feasibility boundary are regenerated
@@ -401,3 +401,61 @@ def test_invalid_eps_raises() -> None:
         trust_region_step(1.0, 0.0, 1.0, 0.0, 0.01, eps=-1.0)
     with pytest.raises(ValueError):
         trust_region_step(1.0, 0.0, 1.0, 0.0, 0.01, eps=math.nan)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The line search's acceptance rule (CPO): reward gain only while the constraint holds
+# ---------------------------------------------------------------------------------------------------------
+def _backtrack(step: TrustRegionStep, q: float, r: float, s: float, c: float, delta: float) -> int | None:
+    """First of the points 0.8^j x (j < 10) accepted on the exact linear / quadratic model, or None."""
+    for j in range(10):
+        k = 0.8**j
+        gain, change = k * step.objective_change(q, r), k * step.constraint_change(r, s)
+        kl = k * k * step.quadratic_kl(q, r, s) * (1.0 - 1e-12)  # the model's boundary, not beyond it by round-off
+        if line_search_accepts(step.case, gain, change, kl, c, delta):
+            return j
+    return None
+
+
+def test_violated_feasible_step_lowering_the_reward_is_accepted() -> None:
+    """The issue's instance: q = 1, r = 0.9, s = 1, c = 0.9 sqrt(2 delta s) gives g.x = -0.088 < 0 at the
+    optimum of the linearised problem; CPO takes it (b.x = -c <= max(-c, 0))."""
+    q, r, s, delta = 1.0, 0.9, 1.0, 0.01
+    c = 0.9 * math.sqrt(2.0 * delta * s)
+    step = trust_region_step(q, r, s, c, delta)
+    assert step.case == "constrained"
+    assert step.objective_change(q, r) == pytest.approx(-0.62 * math.sqrt(2.0 * delta), rel=1e-12)  # -0.0877
+    assert step.constraint_change(r, s) == pytest.approx(-c, rel=1e-12)
+    assert _backtrack(step, q, r, s, c, delta) == 0
+    # the rule in isolation: c > 0 needs no reward gain, but no MMD^2 increase and the KL
+    assert line_search_accepts("constrained", -1.0, -1e-3, delta, c, delta)
+    assert line_search_accepts("constrained", -1.0, 0.0, delta, c, delta)
+    assert not line_search_accepts("constrained", 1.0, 1e-9, delta, c, delta)
+    assert not line_search_accepts("constrained", 1.0, -1e-3, delta * (1 + 1e-9), c, delta)
+
+
+def test_satisfied_constraint_needs_a_reward_gain() -> None:
+    q, r, s, delta = 1.0, 0.9, 1.0, 0.01
+    c = -0.5 * math.sqrt(2.0 * delta * s)  # satisfied, the constraint cuts the trust region
+    step = trust_region_step(q, r, s, c, delta)
+    assert step.case == "constrained" and step.nu > 0 and step.objective_change(q, r) > 0
+    assert _backtrack(step, q, r, s, c, delta) == 0
+    slack = -c
+    assert line_search_accepts("constrained", 1e-6, slack, delta, c, delta)
+    assert not line_search_accepts("constrained", -1e-6, 0.0, delta, c, delta)
+    assert not line_search_accepts("constrained", 0.0, 0.0, delta, c, delta)
+    assert not line_search_accepts("constrained", 1.0, slack * (1 + 1e-9), delta, c, delta)
+    assert not line_search_accepts("trpo", -1e-6, -1.0, delta, c, delta)
+    # a TRPO step (b = 0) while violated keeps TRPO's rule
+    assert not line_search_accepts("trpo", -1e-6, 0.0, delta, 1.0, delta)
+    assert line_search_accepts("trpo", 1e-6, 0.0, delta, 1.0, delta)
+
+
+def test_recovery_needs_a_constraint_decrease_only() -> None:
+    delta = 0.01
+    assert line_search_accepts("recovery", -5.0, -1e-12, delta, 1.0, delta)
+    assert not line_search_accepts("recovery", 5.0, 0.0, delta, 1.0, delta)
+    assert not line_search_accepts("recovery", 5.0, -1.0, 2 * delta, 1.0, delta)
+    for bad in (math.nan, math.inf):
+        assert not line_search_accepts("recovery", 0.0, -1.0, bad, 1.0, delta)
+        assert not line_search_accepts("constrained", bad, -1.0, 0.0, 1.0, delta)

@@ -33,6 +33,7 @@ from torch.nn import functional as F
 from sb3_softconstraint.common.buffers import CostRolloutBuffer
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
+from sb3_softconstraint.common.trust_region import line_search_accepts
 
 DemoSource = Demonstrations | str | Any
 
@@ -516,9 +517,8 @@ class DemoGuidedTRPO(TRPO):
         s, delta = problem.s, self.target_kl
         beta = -float(np.sqrt(2 * delta / s)) if s > 1e-12 else 0.0
 
-        def decreases_mmd(reward_gain: float, mmd2_change: float, kl: float) -> bool:
-            return kl <= delta and mmd2_change < 0
-
+        # KL <= delta and a predicted MMD^2 decrease; the reward is not looked at (line_search_accepts).
+        decreases_mmd = partial(line_search_accepts, "recovery", c=0.0, delta=delta)
         return StepProposal(beta * problem.w, decreases_mmd, case, {"s": s})
 
     def _trpo_proposal(

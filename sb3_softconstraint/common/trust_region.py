@@ -86,7 +86,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["TrustRegionStep", "trust_region_step"]
+__all__ = ["TrustRegionStep", "line_search_accepts", "trust_region_step"]
 
 # ``A = q - r^2 / s`` is computed with a cancellation error of a few ulps of ``q``; below this relative
 # level the component of ``g`` orthogonal to ``b`` is indistinguishable from round-off.
@@ -203,3 +203,34 @@ def trust_region_step(q: float, r: float, s: float, c: float, delta: float, eps:
         nu = max((lam * c + r) / s, 0.0)
     beta = -(c + r * alpha) / s
     return TrustRegionStep(alpha=alpha, beta=beta, case="constrained", lam=lam, nu=nu)
+
+
+def line_search_accepts(case: str, reward_gain: float, constraint_change: float, kl: float, c: float, delta: float) -> bool:
+    """CPO's acceptance rule for one backtracking point of a step returned by :func:`trust_region_step`.
+
+    ``reward_gain`` and ``constraint_change`` are the changes of the reward and constraint surrogates at the
+    point (the latter the predicted change of the constrained quantity), ``kl`` the mean KL to the current
+    policy, ``c`` and ``delta`` as in :func:`trust_region_step`. A point is accepted when
+
+    * ``kl <= delta``, and
+    * ``"recovery"``: the constraint surrogate decreases (``constraint_change < 0``); the reward is not looked at;
+    * otherwise: ``constraint_change <= max(-c, 0)`` (the linearised constraint stays satisfied, or at least does
+      not get worse while it is violated) and, **only when the current policy satisfies the constraint**
+      (``c <= 0``), the reward surrogate improves (``reward_gain > 0``). While ``c > 0`` the optimum of the
+      linearised problem may lower the reward surrogate (it has to move onto the constraint hyperplane), and
+      asking for a reward gain there would reject it at every backtracking point (Achiam et al. 2017;
+      safety-starter-agents' CPO). A ``"trpo"`` step with ``c > 0`` only arises when the constraint gradient is
+      zero (the step cannot change the constraint) and is TRPO's step: it keeps TRPO's reward-gain rule.
+
+    Every comparison is with zero, with ``-c`` or with ``delta``, each in its own units, so the rule is invariant
+    under any rescaling of the constraint (``b`` and ``c`` by the same factor) or of the objective. A non-finite
+    value rejects the point.
+    """
+    values = (reward_gain, constraint_change, kl)
+    if not all(math.isfinite(value) for value in values) or not kl <= delta:
+        return False
+    if case == "recovery":
+        return constraint_change < 0.0
+    if constraint_change > max(-c, 0.0):
+        return False
+    return (c > 0.0 and case != "trpo") or reward_gain > 0.0
