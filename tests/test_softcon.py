@@ -240,7 +240,11 @@ def test_batches_without_reward_take_the_recovery_step(pendulum_demos, tmp_path)
     rows = read_progress(tmp_path)
     assert rows and all(row["train/batch_has_reward"] == "0.0" for row in rows)
     assert {row["train/step_case"] for row in rows} == {"no_reward"}
-    assert all(float(row["train/predicted_mmd2_change"]) < 0 for row in rows if row["train/is_line_search_success"] == "1.0")
+    # Only accepted points log their surrogate changes: check that there are some, then that each decreased MMD^2.
+    accepted = [row for row in rows if row["train/is_line_search_success"] == "1.0"]
+    assert len(accepted) >= len(rows) - 1, [row["train/is_line_search_success"] for row in rows]
+    assert all(float(row["train/predicted_mmd2_change"]) < 0 for row in accepted)
+    assert all(float(row["train/line_search_shrinks"]) == model.line_search_max_iter for row in rows if row not in accepted)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -354,3 +358,58 @@ def test_model_constrained_step_with_violation_is_accepted(pendulum_demos):
     assert logged["train/predicted_mmd2_change"] <= 0
     assert logged["train/reward_surrogate_gain"] < 0
     assert not th.equal(actor_vector(model), before)
+
+
+def test_rollout_ending_on_a_truncation_without_reward_is_rewardless(pendulum_demos, tmp_path):
+    """Zero reward, episodes truncated exactly at each rollout's last step: SB3 hands the callback its locals once
+    more after the loop, with that step's reward holding gamma V(s_T); only the env's rewards may count."""
+    env = make_vec_env(
+        "Pendulum-v1",
+        n_envs=1,
+        seed=0,
+        env_kwargs={"max_episode_steps": TINY["n_steps"]},
+        wrapper_class=gym.wrappers.TransformReward,
+        wrapper_kwargs={"func": lambda r: 0.0},
+    )
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=pendulum_demos, tolerance=1e6, tolerance_scale="absolute", **TINY)
+    csv_logged(model, tmp_path)
+    model.learn(TINY["n_steps"] * 3)
+    rows = read_progress(tmp_path)
+    assert len(rows) == 2  # the third update is not dumped yet
+    # the bootstrap really is in the buffer's last reward, so the test exercises the case
+    assert model.rollout_buffer.rewards[-1, 0] != 0 and np.all(model.rollout_buffer.rewards[:-1] == 0)
+    assert all(row["train/batch_has_reward"] == "0.0" for row in rows)
+    assert {row["train/step_case"] for row in rows} == {"no_reward"}
+    assert model._rollout_has_reward is False
+
+
+class _RejectingTRPO(SoftConstraintTRPO):
+    """Every point of the line search is rejected (the step itself is the usual one)."""
+
+    def _choose_step(self, problem, mmd2_now):
+        proposal = super()._choose_step(problem, mmd2_now)
+        self.tried = []
+
+        def reject(reward_gain, cost_change, kl):
+            self.tried.append(kl)
+            return False
+
+        proposal.accept = reject
+        return proposal
+
+
+def test_failed_line_search_restores_theta_k(pendulum_demos):
+    model = _RejectingTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TRPO_COMPARISON)
+    collect_one_batch(model)
+    before = {name: p.detach().clone() for name, p in model.policy.named_parameters() if "value" not in name}
+    model.train()
+    # every point was tried, at shrinking KL, and theta_k is back bit for bit
+    assert len(model.tried) == model.line_search_max_iter and model.tried[0] > model.tried[-1] > 0
+    for name, param in model.policy.named_parameters():
+        if name in before:
+            assert th.equal(param.detach(), before[name]), name
+    logged = model.logger.name_to_value
+    assert logged["train/is_line_search_success"] == 0.0
+    assert logged["train/line_search_shrinks"] == model.line_search_max_iter
+    assert logged["train/kl_divergence_loss"] == 0.0
+    assert "train/predicted_mmd2_change" not in logged  # only an accepted point logs its surrogate changes

@@ -97,23 +97,32 @@ class StepProposal:
 class _RewardWatch:
     """Wraps the rollout callback to note whether the environment paid any reward during the rollout.
 
-    It reads ``rewards`` when SB3 hands the step's locals to the callback, before SB3 adds the
-    time-limit bootstrap to them, so truncations do not count as reward.
+    SB3's ``collect_rollouts`` calls ``update_locals`` once per env step, right after ``env.step`` and before it
+    adds the time-limit bootstrap ``gamma V(s_T)`` to ``rewards`` in place, and then ``on_step``. After the loop it
+    calls ``update_locals`` once more, when the last step's ``rewards`` already hold that bootstrap. So the
+    rewards seen by ``update_locals`` count only once the matching ``on_step`` confirms they were a step's: the
+    extra call is never followed by ``on_step``, and a rollout whose last step is a truncation is not counted
+    as rewarded.
     """
 
     def __init__(self, inner: BaseCallback):
         self.inner = inner
         self.seen_reward = False
+        self._step_has_reward = False
 
     def on_rollout_start(self) -> None:
         self.seen_reward = False
+        self._step_has_reward = False
         self.inner.on_rollout_start()
 
     def update_locals(self, locals_: dict[str, Any]) -> None:
-        self.seen_reward = self.seen_reward or bool(np.any(np.asarray(locals_["rewards"]) != 0))
+        # Evaluated now: SB3 modifies ``rewards`` in place after ``on_step``.
+        self._step_has_reward = bool(np.any(np.asarray(locals_["rewards"]) != 0))
         self.inner.update_locals(locals_)
 
     def on_step(self) -> bool:
+        self.seen_reward = self.seen_reward or self._step_has_reward
+        self._step_has_reward = False
         return self.inner.on_step()
 
     def on_rollout_end(self) -> None:
