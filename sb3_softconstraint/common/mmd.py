@@ -301,7 +301,7 @@ def mmd2(
     chunk_size: int = 4096,
 ) -> Tensor:
     """
-    Squared MMD between the samples ``x`` and ``y`` with a Gaussian kernel k(u, v) = exp(-|u - v|^2 / (2 sigma^2)).
+    Squared MMD between the samples ``x`` and ``y`` with a Gaussian kernel ``k(u, v) = exp(-|u - v|^2 / (2 sigma^2))``.
 
     The unbiased estimator (U-statistic) is
     mean_{i != j} k(x_i, x_j) + mean_{i != j} k(y_i, y_j) - 2 mean_{i, j} k(x_i, y_j)
