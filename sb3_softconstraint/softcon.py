@@ -10,6 +10,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import line_search_accepts, trust_region_step
 
 SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraintTRPO")
@@ -17,6 +18,7 @@ SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraint
 TOLERANCE_SCALES = ("initial", "absolute")
 
 
+@document_parameters
 class SoftConstraintTRPO(DemoGuidedTRPO):
     """
     TRPO with the demonstrations as a soft constraint (Algorithm 1 of the paper).
@@ -38,12 +40,6 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     advantages are computed) and GAE. Features are [observation through the live VecNormalize
     statistics, clipped or one-hot action], standardised by the demos' statistics.
 
-    :param policy: the policy model (MlpPolicy, CnnPolicy, ...); the paper uses
-        ``policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh)`` (the default is SB3's 64x64)
-    :param env: the environment to learn from (if registered in Gymnasium, can be str)
-    :param demos: the demonstrations (path to an ``.npz``, dict of arrays, list of trajectories,
-        ``"minari:<id>"`` or :class:`~sb3_softconstraint.Demonstrations`); only a reference is saved,
-        re-attach with ``load(path, env=env, demos=...)`` or :meth:`set_demos`
     :param tolerance: d_0. With ``tolerance_scale="initial"`` (default) a fraction of the MMD^2 of the
         first batch (that of the untrained policy); with ``"absolute"`` the raw MMD^2 value of the paper's
         eq. final_objective (the paper uses 1e-3 on its own, unreported, MMD scale)
@@ -52,44 +48,6 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         Relative is the default because MMD^2 values depend on the task, the features and the bandwidth:
         on Hopper a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory
         demo, above the paper's 1e-3, while a random policy scores ~0.14
-    :param learning_rate: learning rate of the value critic (and of the cost critic unless
-        ``cost_learning_rate`` is set), a float or a schedule of the remaining progress
-    :param n_steps: steps per environment per update (batch = n_steps * n_envs)
-    :param batch_size: minibatch size of the critic fits
-    :param gamma: discount factor of the reward
-    :param cg_max_steps: conjugate-gradient iterations for each of H^-1 g and H^-1 b
-    :param cg_damping: damping added to the Fisher-vector product
-    :param line_search_shrinking_factor: backtracking factor of the line search (0.8 in the paper's
-        CPO lineage)
-    :param line_search_max_iter: points tried by the line search before theta_k is kept
-    :param n_critic_updates: epochs of each critic fit per update
-    :param gae_lambda: GAE lambda of the reward advantages
-    :param use_sde: whether to use generalized State Dependent Exploration
-    :param sde_sample_freq: sample a new gSDE noise matrix every n steps (-1: once per rollout)
-    :param normalize_advantage: normalise the reward advantages (as TRPO); the cost advantages are only
-        centred so that b keeps MMD^2's units
-    :param target_kl: delta, the radius of the KL trust region
-    :param sub_sampling_factor: use every n-th pair of the batch in the policy step
-    :param bandwidth: kernel sigma on the standardised features (float, or list for a sum of kernels);
-        None: median heuristic at the first update, then fixed
-    :param mmd_estimator: ``"unbiased"`` or ``"biased"`` estimator of MMD^2
-    :param mmd_max_demo_samples: cap on demo pairs entering MMD^2 and the witness (resampled every
-        update); None for all
-    :param mmd_max_batch_samples: cap on batch pairs entering MMD^2 and the witness; None for all
-    :param cost_gamma: discount of the cost returns
-    :param cost_gae_lambda: GAE lambda of the cost advantages
-    :param cost_critic_net_arch: hidden layers of the cost critic (None: as the value network); small by default,
-        since the witness is smooth and the cost critic is refit every update
-    :param cost_learning_rate: Adam learning rate of the cost critic (None: ``learning_rate``)
-    :param center_cost: centre the per-step cost on the batch mean so that episode length is neutral (see
-        :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`); False: the raw witness
-    :param stats_window_size: episodes averaged in the rollout logs
-    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
-    :param policy_kwargs: extra arguments of the policy
-    :param verbose: 0 silent, 1 info, 2 debug
-    :param seed: seed of the pseudo random generators
-    :param device: torch device (cpu, cuda, auto)
-    :param _init_setup_model: whether to build the networks at construction
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {

@@ -1,8 +1,10 @@
 """MMD imitation (MMD-IL): the paper's recovery objective alone, every update (paper Sec. 5.2)."""
 
 from sb3_softconstraint.common.guided import DemoGuidedTRPO, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.parameter_docs import document_parameters
 
 
+@document_parameters
 class MMDImitation(DemoGuidedTRPO):
     """
     Imitation by minimising MMD^2 between the agent's state-action pairs and the demonstrations'.
@@ -13,8 +15,7 @@ class MMDImitation(DemoGuidedTRPO):
     the policy (Table 1's MMD-IL row; close to GMMIL, Kim & Park 2018, with a trust region and a cost
     critic); the value critic is still fitted so the logs stay comparable.
 
-    Parameters: those of :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`
-        (``demos``, the TRPO parameters, ``bandwidth``, ``mmd_estimator``, the cost-critic settings, ...)
+    Its constructor is :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`'s.
     """
 
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:

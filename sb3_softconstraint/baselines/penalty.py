@@ -1,12 +1,19 @@
 """MMD penalty baselines: maximise eta - lambda MMD^2, with lambda fixed or annealed (paper Sec. 2, 4, 5.2)."""
 
+from collections.abc import Sequence
 from typing import Any
 
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, LinearisedProblem, StepProposal
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.parameter_docs import document_parameters
 
 PENALTY_SCHEDULES = ("constant", "exponential", "linear")
 
 
+@document_parameters
 class MMDPenaltyTRPO(DemoGuidedTRPO):
     """
     RL from demonstrations with a penalty departure: maximise eta(pi) - lambda MMD^2(agent, demos).
@@ -19,24 +26,52 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
     lambda after k updates: ``constant``: lambda_0; ``exponential``: lambda_0 * penalty_decay**k;
     ``linear``: lambda_0 * max(0, 1 - k / penalty_anneal_updates).
 
-    :param policy: the policy model (MlpPolicy, ...)
-    :param env: the environment to learn from
     :param penalty_coef: lambda_0, the weight of MMD^2 (in units of normalised advantage per unit of MMD^2)
     :param penalty_schedule: ``"constant"``, ``"exponential"`` or ``"linear"`` (see above)
     :param penalty_decay: factor per update of the exponential schedule
     :param penalty_anneal_updates: updates until lambda reaches 0 in the linear schedule
-    :param kwargs: every other parameter of :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`
     """
 
     def __init__(
         self,
-        policy: Any,
-        env: Any,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        demos: DemoSource | None = None,
         penalty_coef: float = 1.0,
         penalty_schedule: str = "constant",
         penalty_decay: float = 0.99,
         penalty_anneal_updates: int = 500,
-        **kwargs: Any,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        bandwidth: float | Sequence[float] | None = None,
+        mmd_estimator: str = "unbiased",
+        mmd_max_demo_samples: int | None = 5000,
+        mmd_max_batch_samples: int | None = None,
+        cost_gamma: float = 0.99,
+        cost_gae_lambda: float = 0.95,
+        cost_critic_net_arch: Sequence[int] | None = (64, 64),
+        cost_learning_rate: float | None = None,
+        center_cost: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
     ):
         if penalty_schedule not in PENALTY_SCHEDULES:
             raise ValueError(f"penalty_schedule must be one of {PENALTY_SCHEDULES}, got {penalty_schedule!r}")
@@ -46,7 +81,42 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         self.penalty_schedule = penalty_schedule
         self.penalty_decay = penalty_decay
         self.penalty_anneal_updates = penalty_anneal_updates
-        super().__init__(policy, env, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            demos=demos,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            gae_lambda=gae_lambda,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+            bandwidth=bandwidth,
+            mmd_estimator=mmd_estimator,
+            mmd_max_demo_samples=mmd_max_demo_samples,
+            mmd_max_batch_samples=mmd_max_batch_samples,
+            cost_gamma=cost_gamma,
+            cost_gae_lambda=cost_gae_lambda,
+            cost_critic_net_arch=cost_critic_net_arch,
+            cost_learning_rate=cost_learning_rate,
+            center_cost=center_cost,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
 
     def penalty_at(self, n_updates: int) -> float:
         """lambda after ``n_updates`` updates (derived from the saved update count, so loading keeps it)."""
@@ -65,12 +135,98 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         return proposal
 
 
+@document_parameters
 class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
     """
-    :class:`MMDPenaltyTRPO` with lambda annealed towards zero (Table 1's "Penalty + Ann.").
+    :class:`MMDPenaltyTRPO` with lambda annealed towards zero (Table 1's "Penalty + Ann.", paper Sec. 4).
 
-    Same parameters; the schedule defaults to ``"exponential"`` with ``penalty_decay=0.99`` per update.
+    The same parameters; only the schedule's default differs: ``"exponential"``, with ``penalty_decay=0.99`` per
+    update.
+
+    :param penalty_coef: lambda_0, the weight of MMD^2 at the first update
+    :param penalty_schedule: ``"exponential"`` (default), ``"linear"`` or ``"constant"`` (see :class:`MMDPenaltyTRPO`)
+    :param penalty_decay: factor per update of the exponential schedule
+    :param penalty_anneal_updates: updates until lambda reaches 0 in the linear schedule
     """
 
-    def __init__(self, policy: Any, env: Any, penalty_schedule: str = "exponential", **kwargs: Any):
-        super().__init__(policy, env, penalty_schedule=penalty_schedule, **kwargs)
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        demos: DemoSource | None = None,
+        penalty_coef: float = 1.0,
+        penalty_schedule: str = "exponential",
+        penalty_decay: float = 0.99,
+        penalty_anneal_updates: int = 500,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        bandwidth: float | Sequence[float] | None = None,
+        mmd_estimator: str = "unbiased",
+        mmd_max_demo_samples: int | None = 5000,
+        mmd_max_batch_samples: int | None = None,
+        cost_gamma: float = 0.99,
+        cost_gae_lambda: float = 0.95,
+        cost_critic_net_arch: Sequence[int] | None = (64, 64),
+        cost_learning_rate: float | None = None,
+        center_cost: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,
+            env,
+            demos=demos,
+            penalty_coef=penalty_coef,
+            penalty_schedule=penalty_schedule,
+            penalty_decay=penalty_decay,
+            penalty_anneal_updates=penalty_anneal_updates,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            gae_lambda=gae_lambda,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+            bandwidth=bandwidth,
+            mmd_estimator=mmd_estimator,
+            mmd_max_demo_samples=mmd_max_demo_samples,
+            mmd_max_batch_samples=mmd_max_batch_samples,
+            cost_gamma=cost_gamma,
+            cost_gae_lambda=cost_gae_lambda,
+            cost_critic_net_arch=cost_critic_net_arch,
+            cost_learning_rate=cost_learning_rate,
+            center_cost=center_cost,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )

@@ -6,15 +6,19 @@ from typing import Any, ClassVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.parameter_docs import document_parameters
 
 
+@document_parameters
 class POfD(DemoGuidedTRPO):
     """
     TRPO on a reward reshaped by a discriminator between the agent's and the demos' state-action pairs.
@@ -26,36 +30,82 @@ class POfD(DemoGuidedTRPO):
     TRPO update (Kang et al. 2018, eq. 9: occupancy-measure matching as a penalty). Discriminator weights
     and optimiser are saved with the model.
 
-    :param policy: the policy model (MlpPolicy, ...)
-    :param env: the environment to learn from
+    It measures no MMD (``uses_mmd`` is False), so it takes none of the MMD and cost-critic settings.
+
     :param pofd_coef: lambda, the weight of the discriminator bonus in (possibly VecNormalize'd) reward units
     :param discriminator_net_arch: hidden layers of the discriminator (tanh)
     :param discriminator_learning_rate: its Adam learning rate
     :param discriminator_steps: minibatch steps per update
     :param discriminator_batch_size: agent pairs and demo pairs per minibatch (each)
-    :param kwargs: every other parameter of :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`
-        (the MMD-specific ones are unused)
     """
 
     uses_mmd: ClassVar[bool] = False
 
     def __init__(
         self,
-        policy: Any,
-        env: Any,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        demos: DemoSource | None = None,
         pofd_coef: float = 0.1,
         discriminator_net_arch: Sequence[int] = (100, 100),
         discriminator_learning_rate: float = 3e-4,
         discriminator_steps: int = 10,
         discriminator_batch_size: int = 256,
-        **kwargs: Any,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
     ):
         self.pofd_coef = pofd_coef
         self.discriminator_net_arch = discriminator_net_arch
         self.discriminator_learning_rate = discriminator_learning_rate
         self.discriminator_steps = discriminator_steps
         self.discriminator_batch_size = discriminator_batch_size
-        super().__init__(policy, env, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            demos=demos,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            gae_lambda=gae_lambda,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
 
     def _setup_model(self) -> None:
         super()._setup_model()

@@ -6,10 +6,12 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.parameter_docs import document_parameters
 
 SelfPretrainedTRPO = TypeVar("SelfPretrainedTRPO", bound="PretrainedTRPO")
 
@@ -75,6 +77,7 @@ def pretrain_policy(
     return history
 
 
+@document_parameters
 class PretrainedTRPO(DemoGuidedTRPO):
     """
     TRPO on the sparse reward, started from a policy behaviour-cloned from the demos (Table 1's "Pre-train").
@@ -84,32 +87,78 @@ class PretrainedTRPO(DemoGuidedTRPO):
     the same network, critic and line search as the other demo-guided classes; like them it takes no step
     on a batch without any reward.
 
-    :param policy: the policy model (MlpPolicy, ...)
-    :param env: the environment to learn from
+    It measures no MMD (``uses_mmd`` is False), so it takes none of the MMD and cost-critic settings.
+
     :param pretrain_epochs: behaviour-cloning epochs
     :param pretrain_batch_size: behaviour-cloning minibatch size
     :param pretrain_learning_rate: behaviour-cloning Adam learning rate
-    :param kwargs: every other parameter of :class:`~sb3_softconstraint.common.guided.DemoGuidedTRPO`
-        (``demos`` and the TRPO parameters; the MMD-specific ones are unused)
     """
 
     uses_mmd: ClassVar[bool] = False
 
     def __init__(
         self,
-        policy: Any,
-        env: Any,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        demos: DemoSource | None = None,
         pretrain_epochs: int = 20,
         pretrain_batch_size: int = 64,
         pretrain_learning_rate: float = 1e-3,
-        **kwargs: Any,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        gae_lambda: float = 0.95,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
     ):
         self.pretrain_epochs = pretrain_epochs
         self.pretrain_batch_size = pretrain_batch_size
         self.pretrain_learning_rate = pretrain_learning_rate
         self.pretrained_ = False
         self.pretrain_history_: list[float] = []
-        super().__init__(policy, env, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            demos=demos,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            gae_lambda=gae_lambda,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
 
     def learn(
         self: SelfPretrainedTRPO,

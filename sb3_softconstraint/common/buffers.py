@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -54,9 +55,15 @@ class CostRolloutBuffer(RolloutBuffer):
     """
     SB3's rollout buffer plus ``costs``, ``cost_values``, ``cost_returns`` and ``cost_advantages``.
 
+    :param buffer_size: steps per environment (the algorithm's ``n_steps``)
+    :param observation_space: observation space
+    :param action_space: action space
+    :param device: PyTorch device
+    :param gae_lambda: GAE lambda of the reward advantages
+    :param gamma: discount of the reward returns
+    :param n_envs: number of parallel environments
     :param cost_gamma: discount of the cost returns
     :param cost_gae_lambda: GAE lambda of the cost advantages
-    (the other parameters are those of :class:`stable_baselines3.common.buffers.RolloutBuffer`)
     """
 
     costs: np.ndarray
@@ -64,10 +71,23 @@ class CostRolloutBuffer(RolloutBuffer):
     cost_returns: np.ndarray
     cost_advantages: np.ndarray
 
-    def __init__(self, *args, cost_gamma: float = 0.99, cost_gae_lambda: float = 0.95, **kwargs):
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        gae_lambda: float = 1,
+        gamma: float = 0.99,
+        n_envs: int = 1,
+        cost_gamma: float = 0.99,
+        cost_gae_lambda: float = 0.95,
+    ):
         self.cost_gamma = cost_gamma
         self.cost_gae_lambda = cost_gae_lambda
-        super().__init__(*args, **kwargs)
+        super().__init__(
+            buffer_size, observation_space, action_space, device=device, gae_lambda=gae_lambda, gamma=gamma, n_envs=n_envs
+        )
 
     def reset(self) -> None:
         shape = (self.buffer_size, self.n_envs)

@@ -114,19 +114,16 @@ class Demonstrations:
 
     Equality (``==``) compares the data arrays and ignores ``source``.
 
-    Attributes:
-        obs: observations, shape ``(T, *obs_shape)`` (``(T,)`` for Discrete observations).
-        acts: actions taken in ``obs``, shape ``(T, *act_shape)`` (``(T,)`` for Discrete actions).
-        episode_starts: shape ``(T,)``, True where a trajectory begins; ``episode_starts[0]`` must be True.
-        rews: optional dense rewards received for each pair, shape ``(T,)``.
-        source: optional description of where the data came from (an absolute ``.npz`` path or
-            ``"minari:<id>"``), so that a trained model can store this reference instead of the arrays. Data
-            derived from other demonstrations (subsample, mix, concatenate) has ``source=None``.
-
-    Raises:
-        ValueError: the arrays are empty, disagree in length, contain NaN/inf, or ``episode_starts`` is
-            malformed (the message says how to fix it).
-        TypeError: an array is not numeric, or ``source`` is not a string.
+    :param obs: observations, shape ``(T, *obs_shape)`` (``(T,)`` for Discrete observations)
+    :param acts: actions taken in ``obs``, shape ``(T, *act_shape)`` (``(T,)`` for Discrete actions)
+    :param episode_starts: shape ``(T,)``, True where a trajectory begins; ``episode_starts[0]`` must be True
+    :param rews: optional dense rewards received for each pair, shape ``(T,)``
+    :param source: optional description of where the data came from (a shipped demo's handle, an absolute
+        ``.npz`` path or ``"minari:<id>"``), so that a trained model can store this reference instead of the
+        arrays. Data derived from other demonstrations (subsample, mix, concatenate) has ``source=None``.
+    :raises ValueError: the arrays are empty, disagree in length, contain NaN/inf, or ``episode_starts`` is
+        malformed (the message says how to fix it)
+    :raises TypeError: an array is not numeric, or ``source`` is not a string
     """
 
     obs: np.ndarray

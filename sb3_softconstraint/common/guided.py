@@ -33,6 +33,7 @@ from torch.nn import functional as F
 from sb3_softconstraint.common.buffers import CostRolloutBuffer
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
+from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import line_search_accepts
 
 DemoSource = Demonstrations | str | Any
@@ -129,38 +130,18 @@ class _RewardWatch:
         self.inner.on_rollout_end()
 
 
+@document_parameters
 class DemoGuidedTRPO(TRPO):
     """
     TRPO guided by demonstrations through the MMD between the agent's state-action pairs and the demos'.
 
-    Shared base of :class:`~sb3_softconstraint.SoftConstraintTRPO` and the MMD baselines (paper
-    Sec. 3.3 and 5.2). Parameters not listed here are sb3-contrib TRPO's.
-
-    :param demos: the demonstrations: a path to an ``.npz``, a dict of arrays, a list of trajectories,
-        ``"minari:<dataset id>"`` or a :class:`~sb3_softconstraint.Demonstrations`. Only a reference
-        (the path) is saved with the model; re-attach with ``load(path, env=env, demos=...)`` or
-        :meth:`set_demos`. May be None when the model is only loaded to predict.
-    :param bandwidth: sigma of the Gaussian kernel on the standardised features, a float or a list of
-        floats (sum of kernels). None: the median heuristic on the first update's pooled features,
-        then fixed.
-    :param mmd_estimator: ``"unbiased"`` (default) or ``"biased"`` estimator of MMD^2
-    :param mmd_max_demo_samples: at most this many demo pairs (resampled every update) enter MMD^2 and
-        the witness; None for all
-    :param mmd_max_batch_samples: at most this many batch pairs enter MMD^2 and the witness (the cost is
-        still evaluated at every pair); None for all
-    :param cost_gamma: discount factor of the cost returns
-    :param cost_gae_lambda: GAE lambda of the cost advantages
-    :param cost_critic_net_arch: hidden layers of the cost critic (with the policy's activation); None: the
-        policy's value network layout. Small by default: the witness is a smooth function and the cost-critic fit
-        runs every update beside the value fit
-    :param cost_learning_rate: Adam learning rate of the cost critic; None: ``learning_rate``
-    :param center_cost: subtract the batch mean from the per-step cost 2 f(x_t). MMD^2 compares the
-        *normalised* distribution of the batch's pairs with the demos'; its gradient is the return gradient of
-        the centred cost divided by the mean episode length, so centring is what makes episode length neutral.
-        With the raw witness every step carries the batch's mean cost, whose sign depends on the task (+0.46 on
-        sparse Hopper's first batch, -0.23 on InvertedDoublePendulum's): ending episodes early looks like progress
-        on one and surviving on the other. On Hopper the recovery steps shortened episodes from
-        18 to 9 steps while MMD^2 rose (results/analysis_hopper_termination). False: the raw witness
+    Shared base of :class:`~sb3_softconstraint.SoftConstraintTRPO` and the demo-guided baselines (paper
+    Sec. 3.3 and 5.2); not an algorithm by itself: a subclass says which step to take from the linearised
+    problem. The text of its parameters, which the subclasses share, is written once, in
+    :data:`~sb3_softconstraint.common.parameter_docs.SHARED_PARAMETERS`; ``@document_parameters`` lists them
+    here and in each subclass's docstring. sb3-contrib TRPO's
+    ``rollout_buffer_class`` and ``rollout_buffer_kwargs`` are fixed (a
+    :class:`~sb3_softconstraint.common.buffers.CostRolloutBuffer` with ``cost_gamma`` and ``cost_gae_lambda``).
     """
 
     rollout_buffer: CostRolloutBuffer

@@ -22,6 +22,9 @@ class ObservationPrefix(BaseFeaturesExtractor):
     Ant-v5's observation is its 27 positions and velocities followed by 78 clipped contact forces; with
     ``size=27`` the policy and value function see what Ant-v4's default observation holds, while the recorded
     demos keep the task's full observation.
+
+    :param observation_space: the flat (1-D) observation space
+    :param size: how many leading entries the features keep (between 1 and the observation's length)
     """
 
     def __init__(self, observation_space: gym.spaces.Box, size: int):
