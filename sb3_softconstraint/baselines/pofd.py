@@ -123,10 +123,10 @@ class POfD(DemoGuidedTRPO):
         """A few cross-entropy minibatch steps, agent = 1 and demos = 0; returns the final accuracy on the batch."""
         n = self.discriminator_batch_size
         for _ in range(self.discriminator_steps):
-            agent_batch = agent_x[th.as_tensor(np.random.randint(len(agent_x), size=n))]
-            demo_batch = demo_x[th.as_tensor(np.random.randint(len(demo_x), size=n))]
+            agent_batch = agent_x[th.as_tensor(np.random.randint(len(agent_x), size=n), device=agent_x.device)]
+            demo_batch = demo_x[th.as_tensor(np.random.randint(len(demo_x), size=n), device=demo_x.device)]
             logits = self.discriminator(th.cat([agent_batch, demo_batch])).flatten()
-            labels = th.cat([th.ones(n), th.zeros(n)]).to(logits.device)
+            labels = th.cat([th.ones(n, device=logits.device), th.zeros(n, device=logits.device)])
             loss = F.binary_cross_entropy_with_logits(logits, labels)
             self.discriminator_optimizer.zero_grad()
             loss.backward()

@@ -335,7 +335,8 @@ class DemoGuidedTRPO(TRPO):
         buffer = self.rollout_buffer
         demo_x = self._demo_features(self._resolve_demos())
         agent_x = self._features(
-            obs_as_tensor(buffer.flat_view("observations"), self.device), th.as_tensor(buffer.flat_view("actions"))
+            obs_as_tensor(buffer.flat_view("observations"), self.device),
+            th.as_tensor(buffer.flat_view("actions"), device=self.device),
         )
         mean, std = self._standardiser(demo_x)
         return (agent_x - mean) / std, (demo_x - mean) / std

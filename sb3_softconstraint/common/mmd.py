@@ -278,7 +278,7 @@ def median_bandwidth(
     x, y = _check_pair(x, y)
     pool = torch.cat([x.detach(), y.detach()]).to(torch.float64)
     if pool.shape[0] > max_samples:
-        device = generator.device if generator is not None else torch.device("cpu")
+        device = generator.device if generator is not None else pool.device
         index = torch.randperm(pool.shape[0], generator=generator, device=device)[:max_samples]
         pool = pool[index.to(pool.device)]
     dists = torch.sort(torch.nn.functional.pdist(pool)).values
