@@ -371,9 +371,10 @@ def test_objective_parallel_to_constraint(k: float) -> None:
 
 
 def test_tiny_negative_values_are_clamped() -> None:
-    step = trust_region_step(-1e-12, 0.0, 1.0, -1.0, 0.01)
+    # round-off relative to a reference magnitude in the same units (see test_round_off_is_judged_...)
+    step = trust_region_step(-1e-12, 0.0, 1.0, -1.0, 0.01, q_ref=1.0)
     assert step.alpha == 0.0 and step.beta == 0.0
-    step = trust_region_step(1.0, 0.0, -1e-12, 0.0, 0.01)
+    step = trust_region_step(1.0, 0.0, -1e-12, 0.0, 0.01, s_ref=1.0)
     assert step.case == "trpo" and step.alpha == pytest.approx(math.sqrt(0.02))
 
 
@@ -459,3 +460,65 @@ def test_recovery_needs_a_constraint_decrease_only() -> None:
     for bad in (math.nan, math.inf):
         assert not line_search_accepts("recovery", 0.0, -1.0, bad, 1.0, delta)
         assert not line_search_accepts("constrained", bad, -1.0, 0.0, 1.0, delta)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Scale invariance: b carries MMD^2 units, g the reward surrogate's, both vary by orders of magnitude
+# ---------------------------------------------------------------------------------------------------------
+def _same_up_to(value: float, reference: float) -> bool:
+    if math.isnan(reference) or math.isinf(reference):
+        return (math.isnan(value) and math.isnan(reference)) or value == reference
+    return value == pytest.approx(reference, rel=1e-9, abs=1e-300)
+
+
+@pytest.mark.parametrize("k", [1e-6, 1e6])
+def test_rescaled_constraint_gives_the_same_steps(instances: list[Instance], k: float) -> None:
+    """b, c -> k b, k c (r -> k r, s -> k^2 s, w -> k w): the same case and the same step x, so alpha and lam
+    are unchanged and beta, nu scale by 1 / k."""
+    for inst in instances:
+        ref = inst.step
+        step = trust_region_step(inst.q, k * inst.r, k * k * inst.s, k * inst.c, inst.delta)
+        assert step.case == ref.case, (k, ref, step)
+        assert _same_up_to(step.alpha, ref.alpha) and _same_up_to(step.lam, ref.lam), (ref, step)
+        assert _same_up_to(step.beta * k, ref.beta) and _same_up_to(step.nu * k, ref.nu), (ref, step)
+
+
+@pytest.mark.parametrize("m", [1e-6, 1e6])
+def test_rescaled_objective_gives_the_same_steps(instances: list[Instance], m: float) -> None:
+    """g -> m g (q -> m^2 q, r -> m r, v -> m v): the same case and step, alpha scales by 1 / m, lam and nu by m."""
+    for inst in instances:
+        ref = inst.step
+        step = trust_region_step(m * m * inst.q, m * inst.r, inst.s, inst.c, inst.delta)
+        assert step.case == ref.case, (m, ref, step)
+        assert _same_up_to(step.alpha * m, ref.alpha) and _same_up_to(step.beta, ref.beta), (ref, step)
+        assert _same_up_to(step.lam / m, ref.lam) and _same_up_to(step.nu / m, ref.nu), (ref, step)
+
+
+def test_tiny_constraint_scale_is_not_ignored() -> None:
+    """The issue's instance: s = 1e-9 with c = 1e-3 is hopelessly violated (c^2 / s = 1000 > 2 delta): recovery."""
+    step = trust_region_step(1.0, 0.0, 1e-9, 1e-3, 0.01)
+    assert step.case == "recovery" and step.beta == pytest.approx(-math.sqrt(0.02 / 1e-9))
+    # satisfied with room to spare: the constraint is irrelevant, whatever the scale
+    assert trust_region_step(1.0, 0.0, 1e-9, -1e-3, 0.01).case == "trpo"
+    # a tiny reward gradient is still a gradient
+    step = trust_region_step(1e-14, 0.0, 1.0, -1.0, 0.01)
+    assert step.case == "trpo" and step.alpha == pytest.approx(math.sqrt(0.02 / 1e-14))
+
+
+def test_round_off_is_judged_against_reference_magnitudes() -> None:
+    # negative round-off, judged against the quantities q and s are compared with (r^2 / s; c^2 / (2 delta), r^2 / q)
+    step = trust_region_step(1.0, 1e-3, -1e-16, -0.1, 0.01)
+    assert step.case == "trpo" and step.beta == 0.0
+    with pytest.raises(ValueError):
+        trust_region_step(1.0, 1e-3, -1e-3, -0.1, 0.01)
+    # explicit references (the Cauchy-Schwarz bounds |g||v|, |b||w| of conjugate-gradient solutions): a value within
+    # eps of them is zero, at any scale
+    for k in (1e-6, 1.0, 1e6):
+        step = trust_region_step(1.0, 0.0, 1e-12 * k * k, 0.5 * k, 0.01, s_ref=k * k)
+        assert step.case == "trpo", k
+        step = trust_region_step(1e-12 * k * k, 0.0, 1.0, -1.0, 0.01, q_ref=k * k)
+        assert step.alpha == 0.0 and step.beta == 0.0, k
+        step = trust_region_step(-1e-12 * k * k, 0.0, 1.0, -1.0, 0.01, q_ref=k * k)
+        assert step.alpha == 0.0, k
+        with pytest.raises(ValueError):
+            trust_region_step(-1e-3 * k * k, 0.0, 1.0, -1.0, 0.01, q_ref=k * k)

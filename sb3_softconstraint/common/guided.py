@@ -34,7 +34,7 @@ from sb3_softconstraint.common.buffers import CostRolloutBuffer
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
 from sb3_softconstraint.common.parameter_docs import document_parameters
-from sb3_softconstraint.common.trust_region import line_search_accepts
+from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
 
 DemoSource = Demonstrations | str | Any
 
@@ -79,6 +79,16 @@ class LinearisedProblem:
     @property
     def s(self) -> float:
         return float(self.b @ self.w)
+
+    @property
+    def q_ref(self) -> float:
+        """``|g| |v|``, the Cauchy-Schwarz bound of ``q``: its scale, against which round-off is judged."""
+        return float(self.g.norm() * self.v.norm())
+
+    @property
+    def s_ref(self) -> float:
+        """``|b| |w|``, the Cauchy-Schwarz bound of ``s`` (MMD^2 units squared over the Fisher's)."""
+        return float(self.b.norm() * self.w.norm())
 
 
 @dataclass
@@ -506,7 +516,8 @@ class DemoGuidedTRPO(TRPO):
         """Natural-gradient descent on MMD^2 to the edge of the trust region, x = -sqrt(2 delta / s) w (paper eq.
         recovery); accepted where the KL holds and the predicted MMD^2 decreases."""
         s, delta = problem.s, self.target_kl
-        beta = -float(np.sqrt(2 * delta / s)) if s > 1e-12 else 0.0
+        # s against its own scale |b| |w| (b carries MMD^2 units, which vary by orders of magnitude between tasks).
+        beta = -float(np.sqrt(2 * delta / s)) if s > ROUNDOFF_RTOL * problem.s_ref else 0.0
 
         # KL <= delta and a predicted MMD^2 decrease; the reward is not looked at (line_search_accepts).
         decreases_mmd = partial(line_search_accepts, "recovery", c=0.0, delta=delta)
@@ -518,9 +529,12 @@ class DemoGuidedTRPO(TRPO):
         """TRPO's step along H^-1 ``gradient``, sized to the KL radius; accepted where ``gain(reward, cost)`` > 0."""
         direction = problem.v if gradient is problem.g else problem.solve(gradient)
         # x'Hx of the CG solution, as TRPO sizes its step (not g.v, which CG's truncation makes differ).
-        curvature = float(direction @ problem.fisher_product(direction))
+        fisher_direction = problem.fisher_product(direction)
+        curvature = float(direction @ fisher_direction)
         delta = self.target_kl
-        step = np.sqrt(2 * delta / curvature) if curvature > 1e-12 else 0.0
+        # Scale-free: x'Hx against its Cauchy-Schwarz bound |x| |Hx| (the direction may be in any units).
+        scale = float(direction.norm() * fisher_direction.norm())
+        step = np.sqrt(2 * delta / curvature) if curvature > ROUNDOFF_RTOL * scale else 0.0
 
         def improves(reward_gain: float, cost_change: float, kl: float) -> bool:
             return kl <= delta and gain(reward_gain, cost_change) > 0

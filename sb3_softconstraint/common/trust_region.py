@@ -53,10 +53,10 @@ of the ball cut by the hyperplane, ``A`` the squared length of that gradient com
 Cases
 -----
 ``"trpo"``
-    ``s <= eps`` (the constraint gradient is numerically zero, so the step cannot change the constraint
-    and it is ignored), or ``c <= 0`` and ``B <= 0`` (every point of the trust region satisfies the
-    constraint).  ``x = sqrt(2 delta / q) v``, ``lam = sqrt(q / (2 delta))``, ``nu = 0``.  If
-    ``q <= eps`` there is nothing to gain and ``x = 0`` (``lam = nu = 0``).
+    ``s = 0`` (the constraint gradient is zero, so the step cannot change the constraint and it is
+    ignored), or ``c <= 0`` and ``B <= 0`` (every point of the trust region satisfies the constraint).
+    ``x = sqrt(2 delta / q) v``, ``lam = sqrt(q / (2 delta))``, ``nu = 0``.  If ``q = 0`` there is nothing
+    to gain and ``x = 0`` (``lam = nu = 0``).
 ``"recovery"`` (paper eq. *recovery*)
     ``c > 0`` and ``B < 0``: no point of the trust region satisfies the linear constraint
     (``min b.x = -sqrt(2 delta s) > -c``).  The step is natural-gradient descent on the constrained quantity
@@ -67,7 +67,7 @@ Cases
     solution of the dual described above; ``nu`` may be ``0`` (the TRPO step happens to be feasible).
     Degenerate boundaries:
 
-    * ``q <= eps`` (``g`` numerically zero): any feasible point is optimal; return ``x = 0`` if ``c <= 0``
+    * ``q = 0`` (``g`` zero): any feasible point is optimal; return ``x = 0`` if ``c <= 0``
       and otherwise the smallest feasible step ``x = -(c / s) w``; ``lam = nu = 0``.
     * ``A ~ 0`` (``g`` parallel to ``b`` in the ``H^-1`` metric, and the TRPO step infeasible, so
       ``g = (r / s) b`` with ``r > 0``): the objective is ``(r / s) b.x``, maximised on the constraint
@@ -76,9 +76,22 @@ Cases
       ``x = -(c / s) w``): return that point; no finite multipliers exist (Slater's condition fails), so
       ``lam = nu = inf``.
 
+Scale
+-----
+``b`` and ``c`` carry the units of the constrained quantity (MMD^2 here, whose scale varies by orders of
+magnitude between tasks) and ``g`` those of the objective. Scaling ``b, c`` by ``k`` scales ``r`` by ``k``,
+``s`` by ``k^2`` and ``w`` by ``k``; scaling ``g`` by ``m`` scales ``q`` by ``m^2``, ``r`` by ``m`` and ``v``
+by ``m``. The problem, its case and the step ``x`` do not change, and neither does any decision here: every
+comparison is between quantities of the same units (``c^2 / s`` with ``2 delta``, ``r^2 / s`` with ``q``, the
+signs of ``c`` and ``c + alpha r``), and "zero" means exactly zero, or within a *relative* round-off ``eps`` of a
+reference magnitude in the same units (``q_ref``, ``s_ref``, e.g. the Cauchy-Schwarz bounds ``|g| |v|`` and
+``|b| |w|`` of conjugate-gradient solutions; without them ``r^2 / s`` for ``q`` and the larger of
+``c^2 / (2 delta)`` and ``r^2 / q`` for ``s``). No absolute threshold is left: an absolute ``s <= 1e-8`` once
+turned ``s = 1e-9, c = 1e-3`` (hopelessly violated) into a TRPO step that ignored the constraint.
+
 Inputs are validated: all values must be finite, ``delta > 0``, ``eps >= 0``; ``q`` and ``s`` are
-non-negative for positive definite ``H``, values in ``[-eps, 0)`` (conjugate-gradient noise) are clamped
-to zero and more negative values raise :class:`ValueError`.
+non-negative for positive definite ``H``; negative values within round-off (conjugate-gradient noise) are
+clamped to zero and more negative values raise :class:`ValueError`.
 """
 
 from __future__ import annotations
@@ -86,7 +99,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["TrustRegionStep", "line_search_accepts", "trust_region_step"]
+__all__ = ["ROUNDOFF_RTOL", "TrustRegionStep", "line_search_accepts", "trust_region_step"]
+
+#: Default relative round-off tolerance: a quantity within this fraction of its reference magnitude (in its own
+#: units, e.g. ``b.w`` against ``|b| |w|``) counts as zero. Relative, so it means the same at every scale.
+ROUNDOFF_RTOL = 1e-8
 
 # ``A = q - r^2 / s`` is computed with a cancellation error of a few ulps of ``q``; below this relative
 # level the component of ``g`` orthogonal to ``b`` is indistinguishable from round-off.
@@ -125,9 +142,19 @@ class TrustRegionStep:
         return 0.5 * (self.alpha * self.alpha * q + 2.0 * self.alpha * self.beta * r + self.beta * self.beta * s)
 
 
-def _validate(q: float, r: float, s: float, c: float, delta: float, eps: float) -> tuple[float, float]:
-    """Check the inputs and return ``(q, s)`` with tiny negative values clamped to zero."""
+def _reference(value: float | None, *candidates: float) -> float:
+    """The reference magnitude a quantity's round-off is judged against: the given one, else the largest candidate."""
+    if value is not None:
+        return abs(float(value))
+    return max([0.0, *(candidate for candidate in candidates if math.isfinite(candidate))])
+
+
+def _validate(
+    q: float, r: float, s: float, c: float, delta: float, eps: float, q_ref: float | None, s_ref: float | None
+) -> tuple[float, float]:
+    """Check the inputs and return ``(q, s)`` with round-off (values within ``eps`` of their reference) set to zero."""
     values = {"q": q, "r": r, "s": s, "c": c, "delta": delta, "eps": eps}
+    values.update({name: ref for name, ref in (("q_ref", q_ref), ("s_ref", s_ref)) if ref is not None})
     for name, value in values.items():
         if not math.isfinite(value):
             raise ValueError(f"{name} must be finite, got {value!r}")
@@ -135,23 +162,46 @@ def _validate(q: float, r: float, s: float, c: float, delta: float, eps: float) 
         raise ValueError(f"delta (trust-region radius) must be positive, got {delta!r}")
     if eps < 0.0:
         raise ValueError(f"eps must be non-negative, got {eps!r}")
-    for name, value in (("q", q), ("s", s)):
-        if value < -eps:
+    # Each of q and s in its own units: q against r^2 / s, s against c^2 / (2 delta) and r^2 / q, the quantities it
+    # is compared with below (or the caller's references). Every threshold is thus invariant under b, c -> k b, k c
+    # (r -> k r, s -> k^2 s) and g -> m g (q -> m^2 q, r -> m r).
+    references = {
+        "q": _reference(q_ref, r * r / s if s > 0.0 else 0.0),
+        "s": _reference(s_ref, c * c / (2.0 * delta), r * r / q if q > 0.0 else 0.0),
+    }
+    cleaned = []
+    for name, value in (("q", float(q)), ("s", float(s))):
+        tolerance = eps * references[name]
+        if value < -tolerance:
             raise ValueError(
-                f"{name} = {value!r} is negative beyond tolerance eps = {eps!r}; "
-                "a positive definite H implies g'H^-1 g >= 0 and b'H^-1 b >= 0"
+                f"{name} = {value!r} is negative beyond round-off (eps = {eps!r} times its reference magnitude "
+                f"{references[name]!r}); a positive definite H implies g'H^-1 g >= 0 and b'H^-1 b >= 0"
             )
-    return max(float(q), 0.0), max(float(s), 0.0)
+        # Without a caller's reference only an exact zero (or negative round-off) counts as zero: a small positive
+        # s with a comparable c is a small-scale constraint, not a missing one.
+        explicit = (q_ref if name == "q" else s_ref) is not None
+        cleaned.append(0.0 if value <= 0.0 or (explicit and value <= tolerance) else value)
+    return cleaned[0], cleaned[1]
 
 
-def _trpo(q: float, delta: float, eps: float) -> TrustRegionStep:
+def _trpo(q: float, delta: float) -> TrustRegionStep:
     """Unconstrained trust-region (TRPO) step ``x = sqrt(2 delta / q) v``."""
-    if q <= eps:
+    if q <= 0.0:
         return TrustRegionStep(alpha=0.0, beta=0.0, case="trpo", lam=0.0, nu=0.0)
     return TrustRegionStep(alpha=math.sqrt(2.0 * delta / q), beta=0.0, case="trpo", lam=math.sqrt(q / (2.0 * delta)), nu=0.0)
 
 
-def trust_region_step(q: float, r: float, s: float, c: float, delta: float, eps: float = 1e-8) -> TrustRegionStep:
+def trust_region_step(
+    q: float,
+    r: float,
+    s: float,
+    c: float,
+    delta: float,
+    eps: float = ROUNDOFF_RTOL,
+    *,
+    q_ref: float | None = None,
+    s_ref: float | None = None,
+) -> TrustRegionStep:
     """Solve ``max g.x  s.t.  b.x + c <= 0,  0.5 x'Hx <= delta`` in closed form.
 
     :param q: ``g' H^-1 g`` (>= 0).
@@ -159,17 +209,23 @@ def trust_region_step(q: float, r: float, s: float, c: float, delta: float, eps:
     :param s: ``b' H^-1 b`` (>= 0).
     :param c: current constraint value minus its threshold (positive: currently violated).
     :param delta: trust-region radius (> 0) of the quadratic KL model ``0.5 x'Hx``.
-    :param eps: absolute threshold below which ``q`` or ``s`` count as zero, and tolerance for
-        slightly negative ``q``/``s`` caused by conjugate-gradient noise.
+    :param eps: *relative* round-off tolerance. ``q`` and ``s`` within ``eps`` times their reference magnitude of
+        zero are round-off: negative values there are clamped to zero, more negative ones raise. Scale-free: the
+        case and the step ``x`` do not change when ``b, c`` are scaled together or ``g`` is scaled.
+    :param q_ref: reference magnitude of ``q`` in its own units; for a conjugate-gradient ``v`` the
+        Cauchy-Schwarz bound ``|g| |v|`` is the natural one, and ``q <= eps * q_ref`` (``g`` numerically
+        orthogonal to its own solve) then counts as ``g = 0``. None: ``r^2 / s``, and only ``q <= 0`` is zero.
+    :param s_ref: reference magnitude of ``s``, likewise (``|b| |w|``); None: the larger of ``c^2 / (2 delta)``
+        and ``r^2 / q``, and only ``s <= 0`` is zero.
     :return: :class:`TrustRegionStep`; the step is ``alpha * H^-1 g + beta * H^-1 b``.
-    :raises ValueError: on non-finite inputs, ``delta <= 0``, ``eps < 0`` or ``q``/``s`` < ``-eps``.
+    :raises ValueError: on non-finite inputs, ``delta <= 0``, ``eps < 0`` or ``q``/``s`` negative beyond round-off.
     """
-    q, s = _validate(q, r, s, c, delta, eps)
+    q, s = _validate(q, r, s, c, delta, eps, q_ref, s_ref)
     r, c, delta = float(r), float(c), float(delta)
 
-    if s <= eps:
-        # b ~ 0: the step cannot influence the constraint, so it is ignored.
-        return _trpo(q, delta, eps)
+    if s == 0.0:
+        # b = 0 (or round-off of it): the step cannot influence the constraint, so it is ignored.
+        return _trpo(q, delta)
 
     slice_sq = 2.0 * delta - c * c / s  # B: squared (H-metric) radius of the ball's slice by the hyperplane.
     if c > 0.0 and slice_sq < 0.0:
@@ -177,10 +233,10 @@ def trust_region_step(q: float, r: float, s: float, c: float, delta: float, eps:
         return TrustRegionStep(alpha=0.0, beta=-math.sqrt(2.0 * delta / s), case="recovery", lam=math.nan, nu=math.nan)
     if c <= 0.0 and slice_sq <= 0.0:
         # The hyperplane lies outside the trust region on the infeasible side: the constraint is irrelevant.
-        return _trpo(q, delta, eps)
+        return _trpo(q, delta)
 
-    if q <= eps:
-        # g ~ 0: nothing to gain; take the smallest feasible step.
+    if q == 0.0:
+        # g = 0 (or round-off of it): nothing to gain; take the smallest feasible step.
         beta = 0.0 if c <= 0.0 else -c / s
         return TrustRegionStep(alpha=0.0, beta=beta, case="constrained", lam=0.0, nu=0.0)
 
