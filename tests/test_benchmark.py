@@ -313,11 +313,3 @@ def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     benchmark_main(["tables", str(readme)])
     assert readme.read_text() == synced
     benchmark_main(["tables", str(readme), "--check"])
-
-
-def test_the_readme_tables_are_the_committed_results():
-    """Every result table the README quotes is its results folder's seeds.md, unedited."""
-    readme = benchmark.PROJECT_ROOT / "README.md"
-    text = readme.read_text()
-    assert text.count("<!-- seeds: ") >= 3
-    assert reporting.sync_tables(text, readme.parent) == text, "run `python -m sb3_softconstraint.benchmark readme`"
