@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import optuna
 import pytest
+import torch as th
 import yaml
 from optuna.trial import TrialState
 from rl_zoo3 import hyperparams_opt
@@ -300,7 +301,14 @@ def constructor_rejecting_first_trial(sample, rejected: Sequence[int]):
     return sample_or_reject
 
 
-def test_a_failing_trial_does_not_end_the_sweep(tmp_path, monkeypatch):
+def journal_study(storage: str) -> optuna.Study:
+    return optuna.load_study(
+        study_name="s", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    )
+
+
+def test_a_programming_error_fails_the_trial_and_ends_the_sweep(tmp_path, monkeypatch):
+    """Not a divergence: the trial is FAIL (not PRUNED) with its traceback kept, and the sweep stops there."""
     from rl_zoo3.train import train
 
     storage = str(tmp_path / "journal.log")  # also the journal-file storage
@@ -310,10 +318,122 @@ def test_a_failing_trial_does_not_end_the_sweep(tmp_path, monkeypatch):
     args = optimize_args("softcon", tmp_path, storage, seed)
     conf = ["--conf-file", str(HYPERPARAMS_DIR / "softcon.yml"), "--num-threads", "1"]
     monkeypatch.setattr(sys, "argv", ["train", *conf, *args])
-    train()  # without sb3_softconstraint.zoo's fix, the ValueError ends the sweep here
-    study = optuna.load_study(
-        study_name="s", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
-    )
-    states = [trial.state for trial in study.trials]
-    assert states == [TrialState.PRUNED, TrialState.COMPLETE]
-    assert "tolerance_scale" in study.trials[0].user_attrs["error"]
+    with pytest.raises(ValueError, match="tolerance_scale"):
+        train()  # rl-zoo3 alone stops here too, but sb3_softconstraint.zoo's old patch pruned the trial and went on
+    (trial,) = journal_study(storage).trials
+    assert trial.state == TrialState.FAIL
+    assert "tolerance_scale" in trial.user_attrs["error"]
+    assert trial.user_attrs["traceback"].startswith("Traceback") and "tolerance_scale" in trial.user_attrs["traceback"]
+
+
+def diverging_first_model(algo: type) -> type:
+    """``algo`` whose first instance diverges after its first update: NaN actor weights, so the next rollout's
+    Gaussian raises torch's ``ValueError: ... found invalid values: tensor([[nan]])`` inside ``learn()``."""
+
+    class DivergingFirstModel(algo):
+        built = 0
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.diverges = DivergingFirstModel.built == 0
+            DivergingFirstModel.built += 1
+
+        def train(self) -> None:
+            super().train()
+            if self.diverges:
+                with th.no_grad():
+                    self.policy.action_net.weight.fill_(math.nan)
+
+    return DivergingFirstModel
+
+
+def test_a_diverged_trial_is_pruned_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    from rl_zoo3.train import train
+
+    storage = str(tmp_path / "journal.log")
+    (seed,) = cheap_random_seeds("softcon", n_trials=2, count=1)
+    monkeypatch.setitem(ALGOS, "softcon", diverging_first_model(ALGOS["softcon"]))
+    args = optimize_args("softcon", tmp_path, storage, seed)
+    conf = ["--conf-file", str(HYPERPARAMS_DIR / "softcon.yml"), "--num-threads", "1"]
+    monkeypatch.setattr(sys, "argv", ["train", *conf, *args])
+    train()
+    study = journal_study(storage)
+    assert [trial.state for trial in study.trials] == [TrialState.PRUNED, TrialState.COMPLETE]
+    assert "nan" in study.trials[0].user_attrs["error"] and "traceback" not in study.trials[0].user_attrs
+
+
+class _Manager:
+    """Stands for rl-zoo3's ExperimentManager: ``objective(self, trial)`` raises what ``learn()`` would."""
+
+    def __init__(self, error: BaseException | None, as_rl_zoo3_does: bool):
+        self.error, self.as_rl_zoo3_does = error, as_rl_zoo3_does
+
+    def objective(self, trial: optuna.Trial) -> float:
+        trial.suggest_float("x", 0.0, 1.0)
+        if self.error is None:
+            raise optuna.TrialPruned()  # the pruner's own decision
+        if self.as_rl_zoo3_does:  # rl-zoo3 turns every AssertionError / ValueError of learn() into TrialPruned
+            try:
+                raise self.error
+            except (AssertionError, ValueError) as error:
+                raise optuna.TrialPruned() from error
+        raise self.error
+
+
+DIVERGENCES = [
+    ValueError("Expected parameter loc (Tensor of shape (1, 1)) ... but found invalid values:\ntensor([[nan]])"),
+    AssertionError("non-finite MMD^2"),
+    RuntimeError("probability tensor contains either `inf`, `nan` or element < 0"),
+    ValueError("Found an array with inf values"),
+    FloatingPointError("overflow encountered in exp"),
+]
+PROGRAMMING_ERRORS = [
+    RuntimeError("Expected all tensors to be on the same device, but found at least two devices, cuda:0 and cpu!"),
+    TypeError("'str' object cannot be interpreted as an integer"),
+    ValueError("tolerance_scale must be 'initial' or 'absolute', got 'not-a-scale'"),
+    AssertionError("flat_view() is for the (n_steps, n_envs) layout, before get()"),
+    KeyError("information"),  # "inf" inside a word is not a non-finite value
+]
+
+
+def _run_sweep(manager: _Manager, study: optuna.Study, n_trials: int = 2) -> None:
+    """``study.optimize`` as rl-zoo3 calls it (no ``catch``) on the patched objective."""
+    from sb3_softconstraint.zoo.registration import surviving_trial_errors
+
+    objective = surviving_trial_errors(type(manager).objective)
+    study.optimize(lambda trial: objective(manager, trial), n_trials=n_trials)
+
+
+@pytest.mark.parametrize("as_rl_zoo3_does", [False, True])
+@pytest.mark.parametrize("error", DIVERGENCES, ids=lambda error: type(error).__name__)
+def test_divergences_prune_and_the_sweep_goes_on(error, as_rl_zoo3_does):
+    if as_rl_zoo3_does and not isinstance(error, AssertionError | ValueError):
+        pytest.skip("rl-zoo3 converts only AssertionError and ValueError")
+    study = optuna.create_study(direction="maximize")
+    _run_sweep(_Manager(error, as_rl_zoo3_does), study)
+    assert [trial.state for trial in study.trials] == [TrialState.PRUNED] * 2
+    assert all(str(error) in trial.user_attrs["error"] for trial in study.trials)
+    assert all("traceback" not in trial.user_attrs for trial in study.trials)
+
+
+@pytest.mark.parametrize("as_rl_zoo3_does", [False, True])
+@pytest.mark.parametrize("error", PROGRAMMING_ERRORS, ids=lambda error: type(error).__name__)
+def test_programming_errors_fail_the_trial_with_their_traceback(error, as_rl_zoo3_does):
+    if as_rl_zoo3_does and not isinstance(error, AssertionError | ValueError):
+        pytest.skip("rl-zoo3 converts only AssertionError and ValueError")
+    study = optuna.create_study(direction="maximize")
+    with pytest.raises(type(error)) as raised:
+        _run_sweep(_Manager(error, as_rl_zoo3_does), study)
+    assert raised.value is error  # the original error, not a TrialPruned, ends the sweep
+    (trial,) = study.trials
+    assert trial.state == TrialState.FAIL
+    assert trial.user_attrs["error"] == f"{type(error).__name__}: {error}"
+    assert trial.user_attrs["traceback"].startswith("Traceback")
+    assert "raise self.error" in trial.user_attrs["traceback"]
+
+
+def test_the_pruners_own_decision_stays_pruned():
+    study = optuna.create_study(direction="maximize")
+    _run_sweep(_Manager(None, as_rl_zoo3_does=False), study)
+    assert [trial.state for trial in study.trials] == [TrialState.PRUNED] * 2
+    assert all("error" not in trial.user_attrs for trial in study.trials)

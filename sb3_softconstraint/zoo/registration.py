@@ -10,6 +10,7 @@ the shipped ``hyperparams/<algo>.yml`` (:func:`sb3_softconstraint.shipped.hyperp
 
 import functools
 import os
+import re
 import sys
 import traceback
 from collections.abc import Callable
@@ -36,28 +37,68 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
 }
 
 
-def surviving_trial_errors(objective: Callable[[Any, optuna.Trial], float]) -> Callable[[Any, optuna.Trial], float]:
-    """``ExperimentManager.objective`` that prunes a trial on any error instead of ending the whole sweep.
+#: what a divergence's message shows: a non-finite value (torch's "found invalid values: tensor([[nan], ...",
+#: SB3's VecCheckNan, "probability tensor contains either `inf`, `nan` or element < 0", our own non-finite checks)
+_NON_FINITE = re.compile(r"\b(nan|inf|infinity)\b|non-?finite|not finite", re.IGNORECASE)
 
-    rl-zoo3 prunes only an ``AssertionError`` / ``ValueError`` raised inside ``learn()``; an error while building
-    the model (e.g. a sampled combination the constructor rejects) or any other error in ``learn()`` propagates
-    out of ``study.optimize`` and stops every remaining trial of that worker. Here such a trial is pruned, like
-    rl-zoo3's own NaN trials, with its error kept in the trial's ``error`` user attribute.
+
+def is_divergence(error: BaseException) -> bool:
+    """Whether ``error`` is a numerical divergence (non-finite values), the one failure a sweep expects.
+
+    A :class:`FloatingPointError` (numpy's ``seterr(all="raise")``) always is; any other exception is when its
+    message shows a non-finite value. Everything else (a ``TypeError``, a device mismatch, a constructor rejecting
+    a sampled value, an ``AssertionError`` about shapes) is a programming error.
+    """
+    return isinstance(error, FloatingPointError) or bool(_NON_FINITE.search(str(error)))
+
+
+def surviving_trial_errors(objective: Callable[[Any, optuna.Trial], float]) -> Callable[[Any, optuna.Trial], float]:
+    """``ExperimentManager.objective`` that prunes only diverged trials and fails a trial on any other error.
+
+    rl-zoo3 prunes a trial on any ``AssertionError`` / ``ValueError`` raised inside ``learn()`` (meant for the NaNs
+    some sampled hyperparameters produce), so a programming error of that type would pass for an unlucky sample,
+    and a sweep broken by a bug would read as a study of pruned trials. Here:
+
+    - a divergence (:func:`is_divergence`: non-finite values), whether rl-zoo3 already turned it into
+      ``TrialPruned`` or it escaped from model construction, evaluation or another exception type, prunes the
+      trial, its error kept in the trial's ``error`` user attribute;
+    - a ``TrialPruned`` without a cause (the pruner's own decision) stays pruned;
+    - anything else fails the trial: its traceback is printed, stored in the trial's ``traceback`` user
+      attribute (``error`` holds the one-line summary), logged by Optuna with the trial's parameters, and the
+      exception ends the sweep, as an error in ``study.optimize`` does (rl-zoo3 passes no ``catch``).
+
+    Ending the sweep is deliberate: a programming error mostly recurs on every trial (a device mismatch, a
+    constructor rejecting what the sampler proposes), so going on would only spend the budget on failures, and
+    under ``--max-total-trials`` (whose ``MaxTrialsCallback`` counts complete, running and pruned trials, not
+    failed ones) it would never end. The FAIL trial stays in the storage; fix the bug and rerun with the same
+    ``--storage``/``--study-name`` to go on (an in-memory study without ``--storage`` is lost, as with any error).
     """
 
     @functools.wraps(objective)
-    def objective_or_prune(self: Any, trial: optuna.Trial) -> float:
+    def objective_pruning_divergences(self: Any, trial: optuna.Trial) -> float:
         try:
             return objective(self, trial)
-        except optuna.TrialPruned:
-            raise
-        except Exception as error:
-            traceback.print_exc()
-            trial.set_user_attr("error", f"{type(error).__name__}: {error}")
-            raise optuna.TrialPruned(f"trial {trial.number} failed: {error!r}") from error
+        except optuna.TrialPruned as pruned:
+            cause = pruned.__cause__
+            if cause is None or is_divergence(cause):
+                if cause is not None:
+                    trial.set_user_attr("error", f"{type(cause).__name__}: {cause}")
+                raise
+            # rl-zoo3 prunes every AssertionError / ValueError of learn(): this one is not a divergence.
+            error: BaseException = cause
+        except Exception as raised:
+            error = raised
+        summary = f"{type(error).__name__}: {error}"
+        if is_divergence(error):
+            trial.set_user_attr("error", summary)
+            raise optuna.TrialPruned(f"trial {trial.number} diverged: {summary}") from error
+        trial.set_user_attr("error", summary)
+        trial.set_user_attr("traceback", "".join(traceback.format_exception(error)))
+        traceback.print_exception(error)
+        raise error
 
-    objective_or_prune.survives_trial_errors = True  # type: ignore[attr-defined]
-    return objective_or_prune
+    objective_pruning_divergences.prunes_only_divergences = True  # type: ignore[attr-defined]
+    return objective_pruning_divergences
 
 
 def loading_trial_zero(read: Callable[[Any], tuple[dict, dict]]) -> Callable[[Any], tuple[dict, dict]]:
@@ -81,13 +122,13 @@ def loading_trial_zero(read: Callable[[Any], tuple[dict, dict]]) -> Callable[[An
 
 
 def register() -> None:
-    """Insert our algorithms into rl-zoo3's registries; keep a failing Optuna trial from ending the sweep and make
-    ``--trial-id 0`` load trial 0 (idempotent)."""
+    """Insert our algorithms into rl-zoo3's registries; prune only diverged Optuna trials (any other error fails the
+    trial) and make ``--trial-id 0`` load trial 0 (idempotent)."""
     utils.ALGOS.update(ALGORITHMS)
     for name in ALGORITHMS:
         hyperparams_opt.HYPERPARAMS_SAMPLER[name] = make_sampler(name)
         hyperparams_opt.HYPERPARAMS_CONVERTER[name] = convert_params
-    if not getattr(ExperimentManager.objective, "survives_trial_errors", False):
+    if not getattr(ExperimentManager.objective, "prunes_only_divergences", False):
         ExperimentManager.objective = surviving_trial_errors(ExperimentManager.objective)  # type: ignore[method-assign]
     if not getattr(ExperimentManager.read_hyperparameters, "loads_trial_zero", False):
         ExperimentManager.read_hyperparameters = loading_trial_zero(ExperimentManager.read_hyperparameters)  # type: ignore[method-assign]
