@@ -276,6 +276,7 @@ class Demonstrations:
 
         Args:
             source: one of
+
                 - a :class:`Demonstrations` (returned as is);
                 - ``"minari:<id>"`` or ``"minari:<path to a local dataset directory>"``: a Minari dataset loaded
                   from local storage (no download; run ``minari download <id>`` first). When no spaces are given,
