@@ -13,7 +13,7 @@ import sb3_softconstraint  # noqa: E402
 
 project = "sb3_softconstraint"
 author = "sb3_softconstraint contributors"
-copyright = "2025, sb3_softconstraint contributors"
+copyright = "sb3_softconstraint contributors"
 release = sb3_softconstraint.__version__
 version = release
 
