@@ -1,5 +1,6 @@
 """SoftConstraintTRPO: reinforcement learning from imperfect demonstrations under soft expert guidance."""
 
+import warnings
 from collections.abc import Sequence
 from functools import partial
 from typing import Any, ClassVar, TypeVar
@@ -148,8 +149,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
 
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
         if self.current_tolerance_ is None:
-            scale = mmd2_now if self.tolerance_scale == "initial" else 1.0
-            self.current_tolerance_ = self.tolerance * scale
+            self.current_tolerance_ = self.tolerance * self._tolerance_unit(mmd2_now)
         delta = self.target_kl
         violation = mmd2_now - self.current_tolerance_  # c > 0: the constraint is violated now
         info = {"tolerance": self.current_tolerance_, "constraint_violation": violation}
@@ -178,6 +178,44 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         accept = partial(line_search_accepts, step.case, c=violation, delta=delta)
         direction = step.alpha * problem.v + step.beta * problem.w
         return StepProposal(direction, accept, step.case, info)
+
+    def _mmd2_noise_floor(self) -> float:
+        """K (1/n + 1/m): K Gaussian kernels, n batch and m demo pairs entering MMD^2 (after the caps).
+
+        Each kernel has k(x, x) = 1, so this bounds the bias of the biased (V-statistic) estimator when the batch
+        and the demos come from the same distribution, and the unbiased estimator's fluctuation there is of the
+        same order or smaller: an MMD^2 below it cannot be told from a perfect match. Relative to the kernel scale
+        (MMD^2 lies in [0, 2K]), so it means the same on every task.
+        """
+        n_batch = self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs
+        n_demo = len(self._resolve_demos())
+        if self.mmd_max_batch_samples is not None:
+            n_batch = min(n_batch, self.mmd_max_batch_samples)
+        if self.mmd_max_demo_samples is not None:
+            n_demo = min(n_demo, self.mmd_max_demo_samples)
+        n_kernels = len(self.kernel_bandwidth_) if self.kernel_bandwidth_ else 1
+        return n_kernels * (1.0 / n_batch + 1.0 / n_demo)
+
+    def _tolerance_unit(self, first_mmd2: float) -> float:
+        """What ``tolerance`` multiplies into d_0: 1 (``"absolute"``) or the first batch's MMD^2 (``"initial"``).
+
+        The first MMD^2 is floored at the estimator's noise level (:meth:`_mmd2_noise_floor`), with a warning: a
+        behaviour-cloned or warm-started policy can start at an unbiased MMD^2 <= 0, and d_0 <= 0 would stay
+        <= 0 for ever (d_k = d_0 (1 + epsilon)^k), a constraint no batch can meet.
+        """
+        if self.tolerance_scale != "initial":
+            return 1.0
+        floor = self._mmd2_noise_floor()
+        if not first_mmd2 >= floor:
+            warnings.warn(
+                f"{type(self).__name__}: the first batch's MMD^2 ({first_mmd2:.3g}) is below the estimator's noise "
+                f"level K (1/n + 1/m) = {floor:.3g} (a policy already close to the demos?); tolerance_scale='initial' "
+                f"reads tolerance={self.tolerance} against that noise level, d_0 = {self.tolerance * floor:.3g}. Use "
+                "tolerance_scale='absolute' to set d_0 directly.",
+                stacklevel=2,
+            )
+            return floor
+        return first_mmd2
 
     def _after_update(self) -> None:
         # Soft constraint: the tolerance grows every update (paper eq. 4).

@@ -413,3 +413,29 @@ def test_failed_line_search_restores_theta_k(pendulum_demos):
     assert logged["train/line_search_shrinks"] == model.line_search_max_iter
     assert logged["train/kl_divergence_loss"] == 0.0
     assert "train/predicted_mmd2_change" not in logged  # only an accepted point logs its surrogate changes
+
+
+class _WarmStartedTRPO(SoftConstraintTRPO):
+    """The first update sees an unbiased MMD^2 <= 0, as a behaviour-cloned or warm-started policy can."""
+
+    first_mmd2 = -2e-4
+
+    def _compute_guidance(self):
+        value = super()._compute_guidance()
+        return self.first_mmd2 if self._n_updates == 0 else value
+
+
+@pytest.mark.parametrize("first_mmd2", [-2e-4, 0.0])
+def test_initial_tolerance_is_floored_at_the_noise_level(pendulum_demos, tmp_path, first_mmd2):
+    """tolerance_scale="initial" with a first MMD^2 <= 0 would give d_0 <= 0 for ever (d_k = d_0 (1 + eps)^k);
+    d_0 is read against the unbiased estimator's noise level K (1/n + 1/m) instead, with a warning."""
+    model = _WarmStartedTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=0.1, seed=0, **TINY)
+    model.first_mmd2 = first_mmd2
+    csv_logged(model, tmp_path)
+    with pytest.warns(UserWarning, match="noise level"):
+        model.learn(TINY["n_steps"] * 3)
+    floor = 1.0 / TINY["n_steps"] + 1.0 / len(pendulum_demos)  # one kernel, n = 128 batch pairs, m = 400 demo pairs
+    rows = read_progress(tmp_path)
+    tolerances = [float(row["train/tolerance"]) for row in rows]
+    assert tolerances[0] == pytest.approx(0.1 * floor, rel=1e-12)
+    assert all(tolerance > 0 for tolerance in tolerances) and model.current_tolerance_ > 0
