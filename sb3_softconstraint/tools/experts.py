@@ -4,7 +4,7 @@ Paper Sec. 5.1 (Jing et al., AAAI 2020): each task's demonstrator is a policy tr
 dense reward; the *imperfect* demonstration is one trajectory of an intermediate checkpoint whose return is close
 to Table 1's "Demo" row, the *expert* demonstrations come from the final policy.
 
-Two sub-commands::
+Three sub-commands::
 
     # train in the background; checkpoints (model + VecNormalize statistics) and their deterministic evaluation
     # returns go to runs/experts/<env>/seed<seed>/ (checkpoints.csv is appended as training goes)
@@ -12,6 +12,10 @@ Two sub-commands::
 
     # pick the checkpoint closest to the paper's Demo value and write demos/<env>/
     sb3-softcon experts record --env InvertedDoublePendulum-v5 --seed 0
+
+    # add the arrays' sha256 to demos/<env>/manifest.json, and this CPU as the recording one if the files replay
+    # bit for bit here (for manifests written before record wrote both)
+    sb3-softcon experts stamp --env InvertedDoublePendulum-v5
 
 ``train --resume`` continues a run from its last checkpoint (also to mark an interrupted run finished at it);
 ``train --hyperparams mujoco-defaults`` uses rl-zoo3's MuJoCo defaults instead of the tuned entry
@@ -23,7 +27,10 @@ Evaluation and recording share :func:`~sb3_softconstraint.common.rollout.rollout
 :class:`~sb3_softconstraint.envs.SparseReward`, so the sparse return is recorded beside the dense one; the dynamics
 are the task's) reset with an explicit seed, a deterministic policy fed observations normalised with the checkpoint's
 frozen VecNormalize statistics, and the raw observations / executed (clipped) actions / dense rewards stored. A
-trajectory is therefore reproduced exactly by replaying its policy with its seed, which is what the manifest records.
+trajectory is therefore reproduced exactly by replaying its policy with its seed, which is what the manifest records,
+on a CPU like the one that recorded it (``recorded_on_cpu``, see :func:`~sb3_softconstraint.common.versions.cpu_model`)
+with the recorded package versions. Other CPUs round some float kernels differently and the chaotic tasks amplify
+that: their replays follow the file for the first steps only (``demos/README.md``).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import json
 import platform
 import shutil
@@ -51,8 +59,9 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.policies import load_policy, with_observation_prefix
 from sb3_softconstraint.common.rollout import Rollout, evaluate, make_eval_env, rollout
-from sb3_softconstraint.common.versions import installed_versions
+from sb3_softconstraint.common.versions import cpu_model, installed_versions
 from sb3_softconstraint.paper import DEMO_RETURNS
+from sb3_softconstraint.shipped import DEMO_KINDS
 
 __all__ = [
     "EXPERT_HYPERPARAMS",
@@ -61,7 +70,10 @@ __all__ = [
     "LinearDecay",
     "TIANSHOU_MUJOCO",
     "CheckpointEvaluator",
+    "array_digests",
     "checkpoint_schedule",
+    "exact_replay_differences",
+    "load_demo_policy",
     "read_checkpoints",
     "main",
 ]
@@ -456,6 +468,121 @@ def _copy_policy(run_dir: Path, step: int, out_dir: Path, name: str) -> dict[str
     return dict(model=model.name, vecnormalize=stats.name if stats else None)
 
 
+def array_digests(path: str | Path) -> dict[str, str]:
+    """The sha256 of each array of a demonstrations archive (over its dtype, shape and bytes), keyed by array name."""
+    digests = {}
+    with np.load(path, allow_pickle=False) as archive:
+        for name in sorted(archive.files):
+            array = np.ascontiguousarray(archive[name])
+            digest = hashlib.sha256(f"{array.dtype.str}{array.shape}".encode())
+            digest.update(array.tobytes())
+            digests[name] = digest.hexdigest()
+    return digests
+
+
+def load_demo_policy(folder: str | Path, manifest: dict[str, Any], name: str) -> tuple[PPO, VecNormalize | None]:
+    """The policy that recorded file ``name`` of a task folder's manifest: its own, or for ``imperfect_many`` (which
+    lists none) the imperfect one, recorded from the same checkpoint.
+
+    :param folder: the task folder (``demos/<env>``) holding the policy files
+    :param manifest: its ``manifest.json``
+    :param name: ``"imperfect"``, ``"imperfect_many"`` or ``"expert"``
+    :raises FileNotFoundError: the policy files are absent (an installed wheel carries the demos, not the policies)
+    """
+    entry, folder = manifest[name], Path(folder)
+    if "policy" in entry:
+        policy = entry["policy"]
+    elif entry.get("checkpoint_step") == manifest["imperfect"]["checkpoint_step"]:
+        policy = manifest["imperfect"]["policy"]
+    else:
+        raise ValueError(f"the manifest names no policy for {name!r}")
+    stats = policy["vecnormalize"]
+    paths = [folder / policy["model"], *([folder / stats] if stats else [])]
+    missing = [str(path) for path in paths if not path.is_file()]
+    if missing:
+        raise FileNotFoundError(f"demonstrator policy files missing: {missing} (they are in the checkout and the sdist)")
+    return load_policy(paths[0], paths[1] if stats else None, manifest["env"])
+
+
+def exact_replay_differences(folder: str | Path, manifest: dict[str, Any], name: str) -> list[str]:
+    """How a replay of the first episode of file ``name`` differs from the file and the manifest; empty when it is
+    the same bit for bit (length, stored obs / acts / rews, dense and sparse return)."""
+    entry, folder = manifest[name], Path(folder)
+    model, normalizer = load_demo_policy(folder, manifest, name)
+    episode = rollout(model, normalizer, make_eval_env(manifest["env"]), entry["seeds"][0])
+    n_steps = entry["lengths"][0]
+    demos = Demonstrations.load(folder / entry["file"])
+    differences = [] if len(episode) == n_steps else [f"{len(episode)} steps, not {n_steps}"]
+    for key in ("obs", "acts", "rews"):
+        stored = getattr(demos, key)[:n_steps]
+        replayed = getattr(episode, key)[:n_steps].astype(stored.dtype)
+        common = min(len(stored), len(replayed))
+        unequal = np.flatnonzero((stored[:common] != replayed[:common]).reshape(common, -1).any(axis=1))
+        if len(unequal):
+            differences.append(f"{key} differ from step {unequal[0]}")
+    if episode.episode_return != entry["returns"][0]:
+        differences.append(f"return {episode.episode_return!r}, not {entry['returns'][0]!r}")
+    if "sparse_returns" in entry and episode.sparse_return != entry["sparse_returns"][0]:
+        differences.append(f"sparse return {episode.sparse_return!r}, not {entry['sparse_returns'][0]!r}")
+    return differences
+
+
+def _insert_after(mapping: dict[str, Any], after: str, key: str, value: Any) -> dict[str, Any]:
+    """``mapping`` with ``key`` set to ``value``, placed after ``after`` when it is new (the manifests' key order)."""
+    if key in mapping or after not in mapping:
+        return {**mapping, key: value}
+    items = list(mapping.items())
+    at = [k for k, _ in items].index(after) + 1
+    return dict([*items[:at], (key, value), *items[at:]])
+
+
+def stamp(args: argparse.Namespace) -> None:
+    """Add to ``demos/<env>/manifest.json`` what ``record`` now writes: each file's array digests, and the recording
+    CPU, which is set to this machine's only when every file's first episode replays here bit for bit with the
+    recorded package versions (left unknown, ``null``, otherwise). Numbers already in the manifest are not changed."""
+    torch.set_num_threads(1)
+    folder = Path(args.out_dir) if args.out_dir else Path("demos") / args.env
+    path = folder / "manifest.json"
+    manifest = json.loads(path.read_text())
+    names = [name for name in DEMO_KINDS if name in manifest]
+    for name in names:
+        digests = array_digests(folder / manifest[name]["file"])
+        if manifest[name].get("sha256", digests) != digests:
+            print(f"{name}: its arrays changed since they were stamped; the digests are replaced", flush=True)
+        manifest[name]["sha256"] = digests
+    differences = {name: exact_replay_differences(folder, manifest, name) for name in names}
+    versions = package_versions()
+    if manifest.get("versions") != versions:
+        differences["versions"] = [f"recorded {manifest.get('versions')}, installed {versions}"]
+    here, recorded = cpu_model(), manifest.get("recorded_on_cpu")
+    found = "; ".join(f"{name}: {', '.join(lines)}" for name, lines in differences.items() if lines)
+    if found:
+        print(f"the replay on {here} is not bit-exact ({found}): the recording CPU stays {recorded or 'unknown'}")
+        manifest = _insert_after(manifest, "versions", "recorded_on_cpu", recorded)
+        if recorded is None:
+            manifest = _insert_after(
+                manifest,
+                "recorded_on_cpu",
+                "recorded_on_cpu_note",
+                "unknown: not recorded when the files were written, and `sb3-softcon experts stamp` has not yet run on "
+                "a CPU where every file replays bit for bit",
+            )
+    elif recorded not in (None, here):
+        print(f"every file replays bit for bit on {here} too; the recording CPU stays {recorded}")
+    else:
+        print(f"every file replays bit for bit on {here}: recorded as the recording CPU")
+        manifest = _insert_after(manifest, "versions", "recorded_on_cpu", here)
+        if recorded is None:
+            manifest = _insert_after(
+                manifest,
+                "recorded_on_cpu",
+                "recorded_on_cpu_note",
+                "stamped after recording (sb3-softcon experts stamp): the first episode of every file replayed bit for "
+                "bit on this CPU with the recorded versions",
+            )
+    path.write_text(_to_json(manifest) + "\n")
+
+
 def record(args: argparse.Namespace) -> None:
     """Write ``demos/<env>/``: imperfect demo(s) from the checkpoint closest to the Demo value, expert demos, manifest."""
     torch.set_num_threads(1)
@@ -485,7 +612,7 @@ def record(args: argparse.Namespace) -> None:
     # the checkpoint's evaluation episodes plus further seeds are candidates; the one closest to the target is kept
     pool = evaluate(model, normalizer, env, [EVAL_SEED + i for i in range(args.n_candidates)])
     best = min(pool, key=lambda e: abs(e.episode_return - target))
-    _to_demos([best]).save(out_dir / "imperfect.npz")
+    imperfect_digests = array_digests(_to_demos([best]).save(out_dir / "imperfect.npz"))
     how = "forced with --checkpoint-step" if args.checkpoint_step is not None else "closest to the Demo value"
     if args.min_step and args.checkpoint_step is None:
         how += f" among those at >= {args.min_step} steps"
@@ -501,6 +628,7 @@ def record(args: argparse.Namespace) -> None:
         hyperparams=config["hyperparams"],
         record_command=args.command_line,
         versions=package_versions(),
+        recorded_on_cpu=cpu_model(),
         replay="rollout(model, normalizer, make_sparse_env(env), seed): deterministic policy, obs normalised with the frozen "
         "VecNormalize statistics, raw obs / clipped actions / dense rewards recorded",
         imperfect=dict(
@@ -513,13 +641,16 @@ def record(args: argparse.Namespace) -> None:
             relative_error=abs(best.episode_return - target) / abs(target),
             policy=_copy_policy(run_dir, step, out_dir, "imperfect"),
             **_episode_summary([best]),
+            sha256=imperfect_digests,
         ),
         checkpoints=rows,
     )
     if args.n_pairs > 0:
         many = _record_pairs(model, normalizer, env, MANY_SEED, args.n_pairs)
-        _to_demos(many).save(out_dir / "imperfect_many.npz")
-        manifest["imperfect_many"] = dict(file="imperfect_many.npz", checkpoint_step=step, **_episode_summary(many))
+        many_digests = array_digests(_to_demos(many).save(out_dir / "imperfect_many.npz"))
+        manifest["imperfect_many"] = dict(
+            file="imperfect_many.npz", checkpoint_step=step, **_episode_summary(many), sha256=many_digests
+        )
         expert_dir = Path(args.expert_run_dir) if args.expert_run_dir else run_dir
         if (expert_dir / "FINISHED").exists():
             expert_rows = read_checkpoints(expert_dir) if expert_dir != run_dir else rows
@@ -528,7 +659,7 @@ def record(args: argparse.Namespace) -> None:
                 expert_dir / f"ckpt_{final}.zip", expert_dir / f"ckpt_{final}_vecnormalize.pkl", env_id
             )
             experts = _record_pairs(expert, expert_norm, env, EXPERT_SEED, args.n_pairs)
-            _to_demos(experts).save(out_dir / "expert.npz")
+            expert_digests = array_digests(_to_demos(experts).save(out_dir / "expert.npz"))
             if expert_dir != run_dir:
                 manifest["expert_training_commands"] = _training_commands(json.loads((expert_dir / "config.json").read_text()))
                 manifest["expert_checkpoints"] = expert_rows
@@ -538,6 +669,7 @@ def record(args: argparse.Namespace) -> None:
                 selection="final checkpoint" if args.expert_step is None else "forced with --expert-step",
                 policy=_copy_policy(expert_dir, final, out_dir, "expert"),
                 **_episode_summary(experts),
+                sha256=expert_digests,
             )
     (out_dir / "manifest.json").write_text(_to_json(manifest) + "\n")
     print(
@@ -579,6 +711,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     p_rec.add_argument("--n-candidates", type=int, default=10, help="episodes of the chosen checkpoint to pick from")
     p_rec.add_argument("--n-pairs", type=int, default=5_000, help="pairs of imperfect_many/expert (0: skip them)")
     p_rec.set_defaults(func=record)
+    p_stamp = sub.add_parser("stamp", help="add array digests and (if it replays bit for bit here) the CPU to a manifest")
+    p_stamp.add_argument("--env", required=True, choices=sorted(EXPERT_HYPERPARAMS))
+    p_stamp.add_argument("--out-dir", default=None, help="the task folder (default: demos/<env>)")
+    p_stamp.set_defaults(func=stamp)
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.command_line = " ".join(["sb3-softcon experts", *argv])  # recorded in config / manifest
