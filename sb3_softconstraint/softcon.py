@@ -3,14 +3,13 @@
 import warnings
 from collections.abc import Sequence
 from functools import partial
-from typing import Any, ClassVar, TypeVar
+from typing import Any, TypeVar
 
 import torch as th
-from sb3_contrib.trpo.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import DemoFeatures, DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
 from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import line_search_accepts, trust_region_step
 
@@ -51,17 +50,12 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         demo, above the paper's 1e-3, while a random policy scores ~0.14
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
-
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         demos: DemoSource | None = None,
+        demo_features: DemoFeatures | None = None,
         tolerance: float = 0.1,
         tolerance_growth: float = 1e-3,
         tolerance_scale: str = "initial",
@@ -114,6 +108,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             policy,
             env,
             demos=demos,
+            demo_features=demo_features,
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,

@@ -35,7 +35,12 @@ FIXED_BY_BASE = {"rollout_buffer_class", "rollout_buffer_kwargs"}
 TRPO_PARAMETERS = {
     name: param for name, param in inspect.signature(TRPO.__init__).parameters.items() if name not in {"self", *FIXED_BY_BASE}
 }
-MMD_PARAMETERS = [name for name in inspect.signature(DemoGuidedTRPO.__init__).parameters if name not in TRPO_PARAMETERS][2:]
+#: the base's parameters beyond TRPO's, besides the demos and the feature map (which POfD shares)
+MMD_PARAMETERS = [
+    name
+    for name in inspect.signature(DemoGuidedTRPO.__init__).parameters
+    if name not in {*TRPO_PARAMETERS, "self", "demos", "demo_features"}
+]
 
 
 def constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:

@@ -7,7 +7,7 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import DemoFeatures, DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
 from sb3_softconstraint.common.parameter_docs import document_parameters
 
 PENALTY_SCHEDULES = ("constant", "exponential", "linear")
@@ -37,6 +37,7 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         demos: DemoSource | None = None,
+        demo_features: DemoFeatures | None = None,
         penalty_coef: float = 1.0,
         penalty_schedule: str = "constant",
         penalty_decay: float = 0.99,
@@ -85,6 +86,7 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
             policy,
             env,
             demos=demos,
+            demo_features=demo_features,
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
@@ -154,6 +156,7 @@ class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         demos: DemoSource | None = None,
+        demo_features: DemoFeatures | None = None,
         penalty_coef: float = 1.0,
         penalty_schedule: str = "exponential",
         penalty_decay: float = 0.99,
@@ -194,6 +197,7 @@ class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
             policy,
             env,
             demos=demos,
+            demo_features=demo_features,
             penalty_coef=penalty_coef,
             penalty_schedule=penalty_schedule,
             penalty_decay=penalty_decay,

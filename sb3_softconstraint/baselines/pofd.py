@@ -3,7 +3,6 @@
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -14,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import DemoFeatures, DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
 from sb3_softconstraint.common.parameter_docs import document_parameters
 
 
@@ -46,6 +45,7 @@ class POfD(DemoGuidedTRPO):
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         demos: DemoSource | None = None,
+        demo_features: DemoFeatures | None = None,
         pofd_coef: float = 0.1,
         discriminator_net_arch: Sequence[int] = (100, 100),
         discriminator_learning_rate: float = 3e-4,
@@ -74,6 +74,15 @@ class POfD(DemoGuidedTRPO):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        if not pofd_coef >= 0:
+            raise ValueError(f"pofd_coef (lambda) must be >= 0, got {pofd_coef!r}")
+        if not discriminator_learning_rate > 0:
+            raise ValueError(f"discriminator_learning_rate must be > 0, got {discriminator_learning_rate!r}")
+        if discriminator_steps < 1 or discriminator_batch_size < 2:
+            raise ValueError(
+                f"discriminator_steps must be >= 1 and discriminator_batch_size >= 2, got {discriminator_steps} and "
+                f"{discriminator_batch_size}"
+            )
         self.pofd_coef = pofd_coef
         self.discriminator_net_arch = discriminator_net_arch
         self.discriminator_learning_rate = discriminator_learning_rate
@@ -83,6 +92,7 @@ class POfD(DemoGuidedTRPO):
             policy,
             env,
             demos=demos,
+            demo_features=demo_features,
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
@@ -123,8 +133,9 @@ class POfD(DemoGuidedTRPO):
         """A few cross-entropy minibatch steps, agent = 1 and demos = 0; returns the final accuracy on the batch."""
         n = self.discriminator_batch_size
         for _ in range(self.discriminator_steps):
-            agent_batch = agent_x[th.as_tensor(np.random.randint(len(agent_x), size=n), device=agent_x.device)]
-            demo_batch = demo_x[th.as_tensor(np.random.randint(len(demo_x), size=n), device=demo_x.device)]
+            rng, rng_device = self._torch_rng, self._torch_rng.device
+            agent_batch = agent_x[th.randint(len(agent_x), (n,), generator=rng, device=rng_device).to(agent_x.device)]
+            demo_batch = demo_x[th.randint(len(demo_x), (n,), generator=rng, device=rng_device).to(demo_x.device)]
             logits = self.discriminator(th.cat([agent_batch, demo_batch])).flatten()
             labels = th.cat([th.ones(n, device=logits.device), th.zeros(n, device=logits.device)])
             loss = F.binary_cross_entropy_with_logits(logits, labels)

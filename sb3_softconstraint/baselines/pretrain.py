@@ -23,7 +23,7 @@ def pretrain_policy(
     batch_size: int = 64,
     learning_rate: float = 1e-3,
     update_normalizer: bool = True,
-    seed: int | None = None,
+    seed: int | np.random.Generator | None = None,
 ) -> list[float]:
     """
     Behaviour cloning into an SB3 policy: minimise the negative log-likelihood of the demo actions.
@@ -42,7 +42,8 @@ def pretrain_policy(
     :param batch_size: minibatch size
     :param learning_rate: Adam learning rate
     :param update_normalizer: whether to update the VecNormalize observation statistics with the demos
-    :param seed: seed of the minibatch order (None: numpy's global generator)
+    :param seed: seed or numpy generator of the minibatch order (None: numpy's global generator;
+        :class:`PretrainedTRPO` passes its own generator, seeded from the model's seed)
     :return: the mean NLL of each epoch
     """
     demos = Demonstrations.load(demos, model.observation_space, model.action_space)
@@ -95,6 +96,8 @@ class PretrainedTRPO(DemoGuidedTRPO):
     """
 
     uses_mmd: ClassVar[bool] = False
+    #: behaviour cloning reads the demos through the policy itself: no (s, a) features, so images are fine
+    uses_features: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -127,6 +130,11 @@ class PretrainedTRPO(DemoGuidedTRPO):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        if pretrain_epochs < 0 or pretrain_batch_size < 1 or not pretrain_learning_rate > 0:
+            raise ValueError(
+                "need pretrain_epochs >= 0, pretrain_batch_size >= 1 and pretrain_learning_rate > 0, got "
+                f"{pretrain_epochs}, {pretrain_batch_size} and {pretrain_learning_rate}"
+            )
         self.pretrain_epochs = pretrain_epochs
         self.pretrain_batch_size = pretrain_batch_size
         self.pretrain_learning_rate = pretrain_learning_rate
@@ -171,7 +179,12 @@ class PretrainedTRPO(DemoGuidedTRPO):
     ) -> SelfPretrainedTRPO:
         if not self.pretrained_:
             self.pretrain_history_ = pretrain_policy(
-                self, self._resolve_demos(), self.pretrain_epochs, self.pretrain_batch_size, self.pretrain_learning_rate
+                self,
+                self._resolve_demos(),
+                self.pretrain_epochs,
+                self.pretrain_batch_size,
+                self.pretrain_learning_rate,
+                seed=self._numpy_rng,
             )
             self.pretrained_ = True
             if self.verbose >= 1:

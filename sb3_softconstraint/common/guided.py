@@ -19,10 +19,11 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib import TRPO
 from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from sb3_contrib.trpo.policies import CnnPolicy, MlpPolicy
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import kl_divergence
-from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
@@ -37,6 +38,38 @@ from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
 
 DemoSource = Demonstrations | str | Any
+#: a feature map (obs, acts) -> features of shape (n, d), applied to the agent's and the demos' pairs alike
+DemoFeatures = Callable[[th.Tensor, th.Tensor], th.Tensor]
+
+
+def _check_cap(name: str, value: Any) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 2):
+        raise ValueError(f"{name} must be None (all pairs) or an integer >= 2 (MMD^2 needs two pairs), got {value!r}")
+
+
+def _check_unit_interval(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer) or not 0 < value <= 1:
+        raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+
+
+def checked_bandwidth(bandwidth: Any) -> float | list[float] | None:
+    """``bandwidth`` as the update reads it (None, a float or a list of floats), or a ValueError naming the fix."""
+    if bandwidth is None:
+        return None
+    values = bandwidth if isinstance(bandwidth, Sequence) and not isinstance(bandwidth, str) else [bandwidth]
+    if isinstance(bandwidth, np.ndarray):
+        values = bandwidth.reshape(-1).tolist()
+    if len(values) == 0:
+        raise ValueError("bandwidth is an empty list: give one sigma or several (a sum of kernels), or None for the median")
+    floats = []
+    for value in values:
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating) or not 0 < value < np.inf:
+            raise ValueError(
+                f"bandwidth must be None (median heuristic), a positive finite float or a list of them, got {bandwidth!r}"
+            )
+        floats.append(float(value))
+    single = not (isinstance(bandwidth, Sequence | np.ndarray) and not isinstance(bandwidth, str))
+    return floats[0] if single else floats
 
 
 @dataclass
@@ -155,14 +188,19 @@ class DemoGuidedTRPO(TRPO):
     """
 
     rollout_buffer: CostRolloutBuffer
+    #: MultiInputPolicy is not offered: the demos, the features and the cost critic are flat (Box / Discrete)
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "CnnPolicy": CnnPolicy}
     #: whether the algorithm measures MMD^2 and needs the per-step cost, its critic and b
     uses_mmd: ClassVar[bool] = True
+    #: whether the algorithm compares (s, a) features of the batch with the demos' (MMD^2, a discriminator)
+    uses_features: ClassVar[bool] = True
 
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         demos: DemoSource | None = None,
+        demo_features: DemoFeatures | None = None,
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -197,6 +235,15 @@ class DemoGuidedTRPO(TRPO):
     ):
         if mmd_estimator not in ("unbiased", "biased"):
             raise ValueError(f"mmd_estimator must be 'unbiased' or 'biased', got {mmd_estimator!r}")
+        bandwidth = checked_bandwidth(bandwidth)
+        _check_cap("mmd_max_demo_samples", mmd_max_demo_samples)
+        _check_cap("mmd_max_batch_samples", mmd_max_batch_samples)
+        _check_unit_interval("cost_gamma", cost_gamma)
+        _check_unit_interval("cost_gae_lambda", cost_gae_lambda)
+        if cost_learning_rate is not None and not (isinstance(cost_learning_rate, int | float) and cost_learning_rate > 0):
+            raise ValueError(f"cost_learning_rate must be None (use learning_rate) or > 0, got {cost_learning_rate!r}")
+        if demo_features is not None and not callable(demo_features):
+            raise ValueError(f"demo_features must be a callable (obs, acts) -> features, got {type(demo_features).__name__}")
         super().__init__(
             policy,
             env,
@@ -225,6 +272,7 @@ class DemoGuidedTRPO(TRPO):
             _init_setup_model=False,
         )
         self.demos = demos
+        self.demo_features = demo_features
         self.demos_reference: str | None = None
         self.bandwidth = bandwidth
         self.mmd_estimator = mmd_estimator
@@ -247,12 +295,51 @@ class DemoGuidedTRPO(TRPO):
     # ------------------------------------------------------------------ setup, save, load
     def _setup_model(self) -> None:
         self.rollout_buffer_kwargs = {"cost_gamma": self.cost_gamma, "cost_gae_lambda": self.cost_gae_lambda}
+        if self.uses_features:
+            self._check_feature_spaces()
         super()._setup_model()
         self._rollout_has_reward = True
         if self.uses_mmd:
             self.cost_critic = self._make_cost_critic().to(self.device)
             lr = self.cost_learning_rate if self.cost_learning_rate is not None else self.lr_schedule(1.0)
             self.cost_critic_optimizer = th.optim.Adam(self.cost_critic.parameters(), lr=lr)
+        self._seed_generators(self.seed)
+
+    def _seed_generators(self, seed: int | None) -> None:
+        """The generators of the package's own draws (MMD caps, median heuristic, critic minibatches, POfD, BC).
+
+        Seeded from the model's seed; with ``seed=None``, from numpy's global generator (one draw, here),
+        so that a run stays reproducible after SB3's ``set_random_seed``. The torch one lives on the
+        model's device. Neither reads numpy's or torch's global state afterwards.
+        """
+        if seed is None:
+            seed = int(np.random.randint(2**31 - 1))
+        numpy_seed, torch_seed = np.random.SeedSequence(seed).spawn(2)
+        self._numpy_rng = np.random.default_rng(numpy_seed)
+        self._torch_rng = th.Generator(device=self.device)
+        self._torch_rng.manual_seed(int(torch_seed.generate_state(1, np.uint64)[0] >> np.uint64(1)))
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """SB3's seeding (python, numpy, torch, action space, env), and the package's own generators."""
+        super().set_random_seed(seed)
+        if seed is not None:
+            self._seed_generators(seed)
+
+    def _check_feature_spaces(self) -> None:
+        """Refuse, at construction, the observation spaces whose raw (s, a) pairs cannot be compared with the demos'."""
+        name = type(self).__name__
+        if isinstance(self.observation_space, spaces.Dict | spaces.Tuple):
+            raise ValueError(
+                f"{name} does not support {type(self.observation_space).__name__} observation spaces (MultiInputPolicy): "
+                "demonstrations, MMD features and the cost critic are flat. Flatten the observation "
+                "(gymnasium.wrappers.FlattenObservation) and record the demos on the flattened env"
+            )
+        if getattr(self, "demo_features", None) is None and is_image_space(self.observation_space, check_channels=False):
+            raise ValueError(
+                f"{name} got image observations {self.observation_space}: raw pixels are meaningless as MMD / "
+                "discriminator features. Pass demo_features=f, a callable (obs, acts) -> features of shape (n, d) "
+                "(e.g. a frozen encoder or a chosen state subset), applied to the agent's and the demos' pairs alike"
+            )
 
     def _make_cost_critic(self) -> nn.Module:
         net_arch = self.cost_critic_net_arch
@@ -264,7 +351,8 @@ class DemoGuidedTRPO(TRPO):
 
     def _excluded_save_params(self) -> list[str]:
         # The demo arrays stay out of every checkpoint; ``demos_reference`` keeps where they came from.
-        return [*super()._excluded_save_params(), "demos", "_demo_data"]
+        # The generators are seeded again from ``seed`` by ``_setup_model`` on load.
+        return [*super()._excluded_save_params(), "demos", "_demo_data", "_numpy_rng", "_torch_rng"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, torch_vars = super()._get_torch_save_params()
@@ -303,7 +391,19 @@ class DemoGuidedTRPO(TRPO):
 
     # ------------------------------------------------------------------ features and MMD
     def _features(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """x = [s, a] before standardisation: flat (normalised) observation, action clipped or one-hot."""
+        """x = [s, a] before standardisation: flat (normalised) observation, action clipped or one-hot; or the
+        user's ``demo_features(obs, acts)`` of the observations and the executed (clipped) actions."""
+        if self.demo_features is not None:
+            acts = actions
+            if isinstance(self.action_space, spaces.Box):
+                low = th.as_tensor(self.action_space.low, device=obs.device, dtype=th.float32)
+                high = th.as_tensor(self.action_space.high, device=obs.device, dtype=th.float32)
+                acts = th.clamp(actions.float(), low, high)
+            features = self.demo_features(obs.float(), acts)
+            if not isinstance(features, th.Tensor) or features.ndim != 2 or len(features) != len(obs):
+                shape = tuple(features.shape) if isinstance(features, th.Tensor) else type(features).__name__
+                raise ValueError(f"demo_features must return a tensor of shape ({len(obs)}, d), got {shape}")
+            return features.float()
         obs_features = preprocess_obs(obs, self.observation_space, normalize_images=False).reshape(len(obs), -1).float()
         if isinstance(self.action_space, spaces.Box):
             # The buffer keeps the unclipped Gaussian samples; the env only ever saw them clipped.
@@ -334,11 +434,12 @@ class DemoGuidedTRPO(TRPO):
         floor = th.clamp(std.median() * 0.1, min=1e-6)
         return mean, th.clamp(std, min=float(floor))
 
-    @staticmethod
-    def _subsample(features: th.Tensor, cap: int | None) -> th.Tensor:
+    def _subsample(self, features: th.Tensor, cap: int | None) -> th.Tensor:
+        """``cap`` rows drawn uniformly without replacement (all of them, in order, under the cap)."""
         if cap is None or len(features) <= cap:
             return features
-        return features[th.as_tensor(np.random.choice(len(features), cap, replace=False), device=features.device)]
+        index = th.randperm(len(features), generator=self._torch_rng, device=self._torch_rng.device)[:cap]
+        return features[index.to(features.device)]
 
     def _standardised_features(self) -> tuple[th.Tensor, th.Tensor]:
         """(agent features of the buffer in time-major order, demo features), standardised by the demos."""
@@ -359,7 +460,7 @@ class DemoGuidedTRPO(TRPO):
         agent_sub = self._subsample(agent_x, self.mmd_max_batch_samples)
         if self.kernel_bandwidth_ is None:
             if self.bandwidth is None:
-                self.kernel_bandwidth_ = [median_bandwidth(agent_sub, demo_sub)]
+                self.kernel_bandwidth_ = [median_bandwidth(agent_sub, demo_sub, generator=self._torch_rng)]
             elif isinstance(self.bandwidth, int | float):
                 self.kernel_bandwidth_ = [float(self.bandwidth)]
             else:
@@ -400,9 +501,9 @@ class DemoGuidedTRPO(TRPO):
         actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
         value_losses, cost_losses = [], []
         for _ in range(self.n_critic_updates):
-            permutation = np.random.permutation(len(obs))
+            permutation = th.randperm(len(obs), generator=self._torch_rng, device=self._torch_rng.device).to(self.device)
             for start in range(0, len(obs), self.batch_size):
-                idx = th.as_tensor(permutation[start : start + self.batch_size], device=self.device)
+                idx = permutation[start : start + self.batch_size]
                 value_loss = F.mse_loss(self.policy.predict_values(obs[idx]).flatten(), returns[idx])
                 self.policy.optimizer.zero_grad()
                 value_loss.backward()

@@ -22,6 +22,11 @@ SHARED_PARAMETERS: dict[str, str] = {
     'arrays, a list of trajectories, ``"minari:<dataset-id>"`` or a :class:`~sb3_softconstraint.Demonstrations`. '
     "Only a reference (the handle or path) is saved with the model; re-attach with ``load(path, env=env, demos=...)`` "
     "or :meth:`set_demos`. May be None when the model is only loaded to predict.",
+    "demo_features": "optional feature map ``f(obs, acts) -> (n, d) tensor`` replacing x = [s, a] for the agent's "
+    "and the demos' pairs alike (then standardised by the demos' statistics): ``obs`` are the (VecNormalize'd) "
+    "observations as float tensors on the model's device (images unscaled), ``acts`` the executed actions (Box: "
+    "clipped to the bounds; Discrete: indices). Needed for image observations, whose raw pixels are meaningless "
+    "features; useful to compare a chosen state subset. None: x = [flat s, clipped or one-hot a]",
     "learning_rate": "learning rate of the value critic (and of the MMD methods' cost critic unless "
     "``cost_learning_rate`` is set), a float or a schedule of the remaining progress (from 1 to 0)",
     "n_steps": "steps per environment per update (batch = n_steps * n_envs)",
