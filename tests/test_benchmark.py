@@ -25,6 +25,7 @@ def spec_args(tmp_path, **overrides) -> argparse.Namespace:
         params=[], variant=None, out=str(tmp_path),
         # what `benchmark run` reads beyond the specs
         eval_freq=None, eval_episodes=1, final_episodes=1, workers=1, max_runs=None, no_start_after=None,
+        storage=None, study="benchmark", retry_failed=False, heartbeat_interval=20, grace_period=120, max_retry=3,
     )  # fmt: skip
     return argparse.Namespace(**{**defaults, **overrides})
 
@@ -95,7 +96,8 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
     monkeypatch.setattr(sys, "argv", ["benchmark", *subset])
     benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"]))
     benchmark.run(spec_args(tmp_path, seeds=[1], algos=["ppo"]))  # the same command again adds nothing
-    assert len(started) == 7 * 2 + 2
+    # the subset's run is finished in the grid's database (grid.db), so it is not trained again
+    assert len(started) == 7 * 2 and len(set(started)) == 7 * 2
     recorded = json.loads((tmp_path / "specs.json").read_text())
     assert len(recorded) == 7 * 2 and {entry["seed"] for entry in recorded} == {0, 1}
     lines = (tmp_path / "command.txt").read_text().splitlines()
@@ -147,8 +149,9 @@ def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path
     assert trained == [specs[2].run_id, specs[3].run_id]
 
     trained.clear()
-    benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=None, no_start_after=50))  # starts at 0 and 30 min, not 60
-    assert trained == [specs[2].run_id, specs[3].run_id]
+    # runs 2 and 3 finished in the grid's database; runs 4, 5, 6 still wait: it starts two, at 0 and 30 min, not 60
+    benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=None, no_start_after=50))
+    assert trained == [specs[4].run_id, specs[5].run_id]
     benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=0, no_start_after=None))
     assert len(trained) == 2
     with pytest.raises(ValueError, match="--max-runs -1"):

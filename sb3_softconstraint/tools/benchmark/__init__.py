@@ -9,16 +9,40 @@
     sb3-softcon benchmark run --envs Hopper-v5 --budget 1000000 --no-start-after 120 --out results/h
     # keep the tables quoted in the docs equal to the results they quote
     sb3-softcon benchmark tables --check
+    # many machines: one database holds the queue; enqueue once, start workers anywhere, report from the database
+    sb3-softcon benchmark run --envs Hopper-v5 --seeds 0 1 2 --storage postgresql+psycopg2://user@db/bench --study t1
+    sb3-softcon benchmark worker --storage postgresql+psycopg2://user@db/bench --study t1 --out runs_here
+    sb3-softcon benchmark status --storage postgresql+psycopg2://user@db/bench --study t1
+    sb3-softcon benchmark report --storage postgresql+psycopg2://user@db/bench --study t1 --out results/t1
 
-:mod:`~sb3_softconstraint.tools.benchmark.run` runs the grid, :mod:`~sb3_softconstraint.tools.benchmark.report`
-aggregates it.
+Without ``--storage`` the grid's queue is ``<out>/grid.db`` (SQLite): one machine runs the same program as many.
+:mod:`~sb3_softconstraint.tools.benchmark.run` specifies and enqueues the grid and trains one run,
+:mod:`~sb3_softconstraint.tools.benchmark.grid` is the queue (an Optuna study),
+:mod:`~sb3_softconstraint.tools.benchmark.worker` works it off, :mod:`~sb3_softconstraint.tools.benchmark.status`
+says where it stands and :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it.
 """
 
 import argparse
 
 from sb3_softconstraint.paper import TABLE1_ALGOS
-from sb3_softconstraint.tools.benchmark import report, run
+from sb3_softconstraint.tools.benchmark import grid, report, run, status, worker
 from sb3_softconstraint.zoo.registration import ALGORITHMS
+
+
+def _grid_options(parser: argparse.ArgumentParser, storage_required: bool = False, heartbeat: bool = False) -> None:
+    where = "the grid's database (SQLAlchemy URL, e.g. postgresql+psycopg2://user@host/db)"
+    if storage_required:
+        parser.add_argument("--storage", required=True, help=where)
+    else:
+        parser.add_argument("--storage", default=None, help=f"{where}; default: {grid.LOCAL_DATABASE} (SQLite) in --out")
+    parser.add_argument("--study", default=grid.DEFAULT_STUDY, help="the grid's study in the database")
+    if heartbeat:
+        parser.add_argument("--heartbeat-interval", type=int, default=grid.HEARTBEAT_INTERVAL_S, metavar="SECONDS",
+                            help="a training run's worker beats its heartbeat this often")  # fmt: skip
+        parser.add_argument("--grace-period", type=int, default=grid.GRACE_PERIOD_S, metavar="SECONDS",
+                            help="a run whose heartbeat is older is taken as its worker's death and queued again")  # fmt: skip
+        parser.add_argument("--max-retry", type=int, default=grid.MAX_RETRY,
+                            help="queue a dead worker's run again at most this often")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -34,7 +58,10 @@ def main(argv: list[str] | None = None) -> None:
         "--params", nargs="*", default=[], help="hyperparameter overrides key:value for every run (a variant of its own)"
     )
     run_parser.add_argument("--variant", default=None, help="name of the --params variant (default: the overrides joined)")
-    run_parser.add_argument("--workers", type=int, default=2, help="training processes at a time (one core each)")
+    run_parser.add_argument(
+        "--workers", type=int, default=None,
+        help="training processes at a time here (one core each); default 2, or 0 with --storage (only enqueue)",
+    )  # fmt: skip
     run_parser.add_argument("--eval-freq", type=int, default=0, help="zoo evaluation period (default: budget / 20)")
     run_parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per periodic evaluation")
     run_parser.add_argument("--final-episodes", type=int, default=50, help="episodes of the final evaluation")
@@ -45,16 +72,33 @@ def main(argv: list[str] | None = None) -> None:
         "--no-start-after", type=float, default=None, metavar="MINUTES",
         help="start no run once MINUTES have passed since this invocation began; runs already training finish",
     )  # fmt: skip
-    run_parser.add_argument("--out", default="results/benchmark")
+    run_parser.add_argument("--out", default="results/benchmark", help="run folders (and grid.db without --storage)")
+    run_parser.add_argument("--retry-failed", action="store_true", help="queue again the runs whose every attempt failed")
+    _grid_options(run_parser, heartbeat=True)
+    worker_parser = commands.add_parser("worker", help="claim queued runs of a grid's database and train them")
+    _grid_options(worker_parser, storage_required=True, heartbeat=True)
+    worker_parser.add_argument("--out", default="results/benchmark", help="where this worker's run folders go")
+    worker_parser.add_argument("--workers", type=int, default=1, help="runs at a time in this worker (one core each)")
+    worker_parser.add_argument("--max-runs", type=int, default=None, help="train at most N runs")
+    worker_parser.add_argument("--until", type=float, default=None, metavar="MINUTES",
+                               help="start no run once MINUTES have passed; the run in progress finishes")  # fmt: skip
+    worker_parser.add_argument("--no-wait", action="store_true",
+                               help="stop once nothing waits, not waiting for running runs that could come back")  # fmt: skip
+    status_parser = commands.add_parser("status", help="done / running / waiting / failed runs and an estimated finish")
+    _grid_options(status_parser)
+    status_parser.add_argument("--out", default="results/benchmark", help="the single-machine grid (without --storage)")
     report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
-    report_parser.add_argument("--out", default="results/benchmark")
+    report_parser.add_argument("--out", default="results/benchmark", help="the grid's folder; with --storage, the report's")
+    _grid_options(report_parser)
     tables_parser = commands.add_parser(
         "tables", help="refill the result tables of Markdown pages (default: README.md and docs/) from the seeds.md they quote"
     )
     tables_parser.add_argument("files", nargs="*", help="Markdown files (default: README.md and docs/**/*.md here)")
     tables_parser.add_argument("--check", action="store_true", help="only fail if a table differs")
     args = parser.parse_args(argv)
-    {"run": run.run, "report": report.report, "tables": report.tables}[args.command](args)
+    commands_run = {"run": run.run, "worker": worker.worker, "status": status.status, "report": report.report,
+                    "tables": report.tables}  # fmt: skip
+    commands_run[args.command](args)
 
 
 if __name__ == "__main__":

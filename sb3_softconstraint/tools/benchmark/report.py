@@ -145,7 +145,9 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
     (out / "iqm.md").write_text("\n".join(lines) + "\n")
 
 
-def write_curves(records: list[dict[str, Any]], out: Path) -> None:
+def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
+    """One PNG per task from the runs' ``evaluations.npz``; ``folders[run_id]`` is a run's folder where it is not
+    ``<out>/runs/<run id>``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,7 +160,8 @@ def write_curves(records: list[dict[str, Any]], out: Path) -> None:
             if record["env"] != env:
                 continue
             spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
-            path = zoo_run_folder(out / "runs" / spec.run_id, spec) / "evaluations.npz"
+            folder = (folders or {}).get(spec.run_id, out / "runs" / spec.run_id)
+            path = zoo_run_folder(folder, spec) / "evaluations.npz"
             if path.exists():
                 data = np.load(path)
                 label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
@@ -179,11 +182,30 @@ def write_curves(records: list[dict[str, Any]], out: Path) -> None:
         plt.close(figure)
 
 
+def storage_records(url: str, study: str) -> tuple[list[dict[str, Any]], dict[str, Path]]:
+    """The finished runs of a grid's study and the folders their workers recorded (those this machine can read)."""
+    from sb3_softconstraint.tools.benchmark.grid import Grid
+
+    grid = Grid(url, study)
+    finished = [state.trial for state in grid.run_states().values() if state.state.name == "COMPLETE"]
+    folders = {trial.user_attrs["run_id"]: Path(trial.user_attrs["folder"]) for trial in finished
+               if "folder" in trial.user_attrs and Path(trial.user_attrs["folder"]).is_dir()}  # fmt: skip
+    return grid.records(), folders
+
+
 def report(args: argparse.Namespace) -> None:
+    """Write the report into ``--out`` from its ``runs/*/final_eval.json``, or with ``--storage`` from the study: its
+    finished trials' records, and for the curves the run folders the workers recorded or, where this machine cannot
+    read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there)."""
     out = Path(args.out)
-    records = load_records(out)
+    storage = getattr(args, "storage", None)
+    if storage:
+        records, folders = storage_records(storage, args.study)
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        records, folders = load_records(out), {}
     if not records:
-        raise SystemExit(f"no finished runs under {out / 'runs'}")
+        raise SystemExit(f"no finished runs in study {args.study!r}" if storage else f"no finished runs under {out / 'runs'}")
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
                "steps_per_s", "train_wall_s", "mujoco"]  # fmt: skip
     with open(out / "runs.csv", "w", newline="") as file:
@@ -194,7 +216,7 @@ def report(args: argparse.Namespace) -> None:
     write_table(records, out)
     write_seed_table(records, out)
     write_iqm(records, out)
-    write_curves(records, out)
+    write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
 

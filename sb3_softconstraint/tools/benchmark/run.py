@@ -4,6 +4,10 @@ Each run is ``python -m sb3_softconstraint.zoo.train`` (rl-zoo3's experiment man
 in its own folder ``<out>/runs/<run id>/`` with the zoo's logs (``evaluations.npz``, monitor files,
 model, VecNormalize statistics). Its final policy is then evaluated over ``--final-episodes`` episodes
 (deterministic, the original dense reward) into ``final_eval.json``, which marks the run as finished.
+
+The grid itself is a queue in an Optuna study (:mod:`~sb3_softconstraint.tools.benchmark.grid`): ``run`` enqueues it
+(into ``<out>/grid.db`` without ``--storage``) and, with ``--workers N``, works it off with N local workers
+(:mod:`~sb3_softconstraint.tools.benchmark.worker`), the same loop ``benchmark worker`` runs on other machines.
 """
 
 import argparse
@@ -18,7 +22,6 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,9 +124,16 @@ def _params_args(params: dict[str, Any]) -> list[str]:
     return ["-params", *(f"{key}:{json.dumps(value) if isinstance(value, str) else value}" for key, value in params.items())]
 
 
+#: test hook: set to N seconds, every run is ``standin.py`` (a deterministic writer of zoo-like logs taking N seconds)
+#: instead of rl-zoo3's training, and its final evaluation reads what the stand-in wrote. For the harness's own tests.
+STANDIN_ENV = "SB3_SOFTCON_BENCHMARK_STANDIN"
+
+
 def train_command(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes: int) -> list[str]:
+    standin = os.environ.get(STANDIN_ENV)
+    trainer = [str(Path(__file__).with_name("standin.py"))] if standin else ["-m", "sb3_softconstraint.zoo.train"]
     command = [
-        sys.executable, "-m", "sb3_softconstraint.zoo.train", "--algo", spec.algo, "--env", spec.env,
+        sys.executable, *trainer, "--algo", spec.algo, "--env", spec.env,
         "--seed", str(spec.seed), "-n", str(spec.budget), "-f", str(folder), "--eval-freq", str(eval_freq),
         "--eval-episodes", str(eval_episodes), "--num-threads", "1",
     ]  # fmt: skip
@@ -136,6 +146,8 @@ def zoo_run_folder(folder: Path, spec: RunSpec) -> Path:
 
 def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[str, Any]:
     """The final policy over ``n_episodes`` episodes of the exact (dense) reward, deterministic actions."""
+    if os.environ.get(STANDIN_ENV):
+        return json.loads((run_folder / "standin_final.json").read_text())
     from rl_zoo3.utils import ALGOS
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import VecNormalize
@@ -154,6 +166,27 @@ def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[s
     returns, lengths = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
     return {"mean": float(np.mean(returns)), "std": float(np.std(returns)), "returns": list(map(float, returns)),
             "lengths": list(map(int, lengths))}  # fmt: skip
+
+
+def training_progress(folder: Path, spec: RunSpec) -> tuple[int, float] | None:
+    """(environment steps done, seconds of training) of a run in progress, from its logs: the last ``total_timesteps``
+    and ``time_elapsed`` SB3's logger printed into ``train.log``, else the zoo's monitor files (steps of finished
+    episodes); None before either says anything."""
+    log = folder / "train.log"
+    if log.exists():
+        with open(log, "rb") as file:
+            file.seek(max(file.seek(0, os.SEEK_END) - 16_384, 0))
+            tail = file.read().decode(errors="replace")
+        steps = re.findall(r"\|\s+total_timesteps\s+\|\s+(\d+)", tail)
+        elapsed = re.findall(r"\|\s+time_elapsed\s+\|\s+([\d.]+)", tail)
+        if steps:
+            return int(steps[-1]), float(elapsed[-1]) if elapsed else 0.0
+    steps, elapsed = 0, 0.0
+    for monitor in zoo_run_folder(folder, spec).glob("*.monitor.csv"):
+        rows = [line.split(",") for line in monitor.read_text().splitlines()[2:] if line.count(",") >= 2]
+        steps += sum(int(row[1]) for row in rows)
+        elapsed = max([elapsed, *(float(row[2]) for row in rows)])
+    return (steps, elapsed) if steps else None
 
 
 #: packages whose installed versions each run's ``final_eval.json`` keeps: the physics and the learning code
@@ -291,8 +324,8 @@ class _StartWindow:
     ends with every run it started finished and no folder left half written.
     """
 
-    def __init__(self, max_runs: int | None, minutes: float | None) -> None:
-        self.max_runs, self.minutes = max_runs, minutes
+    def __init__(self, max_runs: int | None, minutes: float | None, minutes_option: str = "--no-start-after") -> None:
+        self.max_runs, self.minutes, self.minutes_option = max_runs, minutes, minutes_option
         self.started, self.begin = 0, time.monotonic()
         self.reason = ""
         self._lock = threading.Lock()
@@ -303,7 +336,7 @@ class _StartWindow:
                 self.reason = f"--max-runs {self.max_runs} reached"
                 return False
             if self.minutes is not None and time.monotonic() - self.begin >= 60 * self.minutes:
-                self.reason = f"--no-start-after {self.minutes:g} minutes passed"
+                self.reason = f"{self.minutes_option} {self.minutes:g} minutes passed"
                 return False
             self.started += 1
             return True
@@ -315,28 +348,30 @@ class _StartWindow:
 
 
 def run(args: argparse.Namespace) -> None:
+    """Enqueue the grid (once per run: a run already in the study is not added again) and, with workers, run it."""
+    from sb3_softconstraint.tools.benchmark import worker
+    from sb3_softconstraint.tools.benchmark.grid import Grid, storage_url
+
     if args.max_runs is not None and args.max_runs < 0:
         raise ValueError(f"--max-runs {args.max_runs}: give 0 or more runs")
     out = Path(args.out)
     specs = build_specs(args)
-    out.mkdir(parents=True, exist_ok=True)
-    _record_invocation(out, specs, shlex.join(["sb3-softcon", "benchmark", *sys.argv[1:]]))
-    eval_freq = args.eval_freq or max(args.budget // 20, 1)
-    window = _StartWindow(args.max_runs, args.no_start_after)
-
-    def job(spec: RunSpec) -> None:
-        if not final_eval_path(out, spec).exists() and not window.claim():  # a finished run is read back, not counted
-            print(f"not started ({window.reason}): {spec.run_id}", flush=True)
-            return
-        try:
-            record = execute(spec, out, eval_freq, args.eval_episodes, args.final_episodes)
-            print(f"done {spec.run_id}: {record['final_mean']:.1f} +- {record['final_std']:.1f}", flush=True)
-        except RunInProgress as busy:
-            window.release()
-            print(f"skipped: {busy}", flush=True)
-        except Exception as error:  # one failed run must not stop the others
-            print(f"FAILED {spec.run_id}: {error}", flush=True)
-
-    # Threads only wait on the training subprocesses: N workers = N processes, one core each.
-    with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        list(pool.map(job, specs))
+    workers = args.workers if args.workers is not None else (0 if args.storage else 2)
+    if not args.storage or workers:
+        out.mkdir(parents=True, exist_ok=True)
+    grid = Grid(storage_url(args), args.study, create=True, heartbeat_interval=args.heartbeat_interval,
+                grace_period=args.grace_period, max_retry=args.max_retry)  # fmt: skip
+    command = shlex.join(["sb3-softcon", "benchmark", *sys.argv[1:]])
+    if args.storage:  # the study is the record: every coordinating command on it
+        commands = grid.study.user_attrs.get("commands", [])
+        if command not in commands:
+            grid.study.set_user_attr("commands", [*commands, command])
+    else:
+        _record_invocation(out, specs, command)
+    protocol = {"eval_freq": args.eval_freq or max(args.budget // 20, 1), "eval_episodes": args.eval_episodes,
+                "final_episodes": args.final_episodes}  # fmt: skip
+    queued = grid.enqueue(specs, protocol, retry_failed=args.retry_failed)
+    print(f"{len(queued)} runs queued in {grid.study_name!r}; {len(specs) - len(queued)} of this grid were there already",
+          flush=True)  # fmt: skip
+    if workers:
+        worker.work(grid, out, workers, _StartWindow(args.max_runs, args.no_start_after))

@@ -1,0 +1,224 @@
+"""The grid as a work queue in an Optuna study: one WAITING trial per run, claimed by workers on any machine.
+
+A run is a trial whose user attributes hold its :class:`~sb3_softconstraint.tools.benchmark.run.RunSpec` (``run_id``,
+``algo``, ``env``, ``seed``, ``budget``, ``variant``, ``params``) and the evaluation protocol; the worker that
+finishes it adds the final metrics and package versions (the keys of ``final_eval.json``), so the study alone
+rebuilds the report. Nothing is sampled: no sampler (``GridSampler`` least of all, optuna#5489 and #6073) ever
+decides what runs.
+
+* **Enqueue** (:func:`enqueue`, one coordinator): a run id not yet in the study becomes a WAITING trial; run again
+  with the same grid it adds nothing. Several coordinators enqueueing at once could both add a run (Optuna has no
+  unique key for it): a worker that claims a copy of a run that is finished, or queued or running under a lower
+  trial number, prunes its copy (:func:`claim`), so a run still finishes once.
+* **Claim** (:func:`claim`): the storage moves WAITING to RUNNING under a row lock (what ``Study.ask`` does, without
+  its fallback of creating a fresh trial when nothing waits), so each run goes to one worker.
+* **Dead workers**: every claimed trial gets a heartbeat (:class:`Grid` starts none itself, the worker does); a
+  RUNNING trial whose heartbeat is older than the grace period is failed and re-queued with the same attributes by
+  Optuna's retry callback (:func:`retry_stale`), at most ``max_retry`` times.
+* **Failed runs** stay FAIL with their ``error``; ``benchmark run --retry-failed`` queues them again.
+
+Without ``--storage`` the grid lives in ``<out>/grid.db`` (SQLite), so one machine runs the same program as many.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+
+from sb3_softconstraint.tools.benchmark.run import RunSpec
+
+#: ``--study`` when none is given
+DEFAULT_STUDY = "benchmark"
+#: the single-machine grid's database, in ``--out``
+LOCAL_DATABASE = "grid.db"
+#: heartbeat defaults: a run of hours loses at most a few minutes to a dead worker
+HEARTBEAT_INTERVAL_S, GRACE_PERIOD_S, MAX_RETRY = 20, 120, 3
+
+#: user attributes a worker keeps about its attempt, apart from the run's record (``final_eval.json``'s keys)
+BOOKKEEPING = ("protocol", "folder", "worker", "progress", "error")
+
+
+def local_storage(out: str | Path) -> str:
+    return f"sqlite:///{Path(out).resolve() / LOCAL_DATABASE}"
+
+
+def storage_url(args: Any) -> str:
+    """``--storage``, or the single-machine database in ``--out``."""
+    return args.storage or local_storage(args.out)
+
+
+def retry_callback_kwargs(max_retry: int) -> dict[str, Any]:
+    """The stale-trial retry callback under the keyword this Optuna takes: ``heartbeat_stale_trial_callback`` with
+    ``RetryHeartbeatStaleTrialCallback`` from 4.9 on (the old names are deprecated there, removed in 6), else
+    ``failed_trial_callback`` with ``RetryFailedTrialCallback`` (3.6 - 4.8)."""
+    if hasattr(optuna.storages, "RetryHeartbeatStaleTrialCallback"):
+        return {"heartbeat_stale_trial_callback": optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=max_retry)}
+    return {"failed_trial_callback": optuna.storages.RetryFailedTrialCallback(max_retry=max_retry)}
+
+
+def worker_name() -> str:
+    import os
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class RunState:
+    """Where one run of the grid stands: its deciding trial (the finished, running or waiting one, else the last
+    failed one) and how many earlier attempts failed."""
+
+    run_id: str
+    state: TrialState
+    trial: FrozenTrial
+    failed_attempts: int
+
+
+class Grid:
+    """The study holding a grid's runs. ``create=True`` (the coordinator) creates the study; workers only load it, so
+    Optuna's schema is never created by two processes at once (optuna#1092)."""
+
+    def __init__(
+        self,
+        url: str,
+        study_name: str = DEFAULT_STUDY,
+        *,
+        create: bool = False,
+        heartbeat_interval: int = HEARTBEAT_INTERVAL_S,
+        grace_period: int = GRACE_PERIOD_S,
+        max_retry: int = MAX_RETRY,
+    ) -> None:
+        import warnings
+
+        with warnings.catch_warnings():  # heartbeats are "experimental" in every Optuna since 2.9
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            self.storage = optuna.storages.RDBStorage(
+                url, heartbeat_interval=heartbeat_interval, grace_period=grace_period, **retry_callback_kwargs(max_retry)
+            )
+        self.url, self.study_name = url, study_name
+        if create:
+            self.study = optuna.create_study(study_name=study_name, storage=self.storage, direction="maximize",
+                                             load_if_exists=True)  # fmt: skip
+        else:
+            try:
+                self.study = optuna.load_study(study_name=study_name, storage=self.storage)
+            except KeyError as missing:
+                raise SystemExit(
+                    f"no study {study_name!r} in {url}: enqueue the grid first (benchmark run --storage ... --study ...)"
+                ) from missing
+        self.study_id = self.storage.get_study_id_from_name(study_name)
+
+    # ------------------------------------------------------------------ reading
+    def trials(self, states: Iterable[TrialState] | None = None) -> list[FrozenTrial]:
+        """The study's trials that are runs of the grid (carry a ``run_id``), oldest first."""
+        chosen = tuple(states) if states is not None else None
+        return [trial for trial in self.storage.get_all_trials(self.study_id, deepcopy=False, states=chosen)
+                if "run_id" in trial.user_attrs]  # fmt: skip
+
+    def run_states(self) -> dict[str, RunState]:
+        """Each run id's state: COMPLETE if a trial finished it, else RUNNING, WAITING, else FAIL (or PRUNED)."""
+        by_run: dict[str, list[FrozenTrial]] = {}
+        for trial in self.trials():
+            by_run.setdefault(trial.user_attrs["run_id"], []).append(trial)
+        order = (TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING, TrialState.FAIL, TrialState.PRUNED)
+        states = {}
+        for run_id, trials in by_run.items():
+            deciding = min(trials, key=lambda trial: (order.index(trial.state), -trial.number))
+            failed = sum(trial.state == TrialState.FAIL for trial in trials)
+            states[run_id] = RunState(run_id, deciding.state, deciding, failed)
+        return states
+
+    def records(self) -> list[dict[str, Any]]:
+        """The finished runs' records (what ``final_eval.json`` holds), by run id as ``report --out`` reads them."""
+        finished = [state.trial for state in self.run_states().values() if state.state == TrialState.COMPLETE]
+        return [run_record(trial) for trial in sorted(finished, key=lambda trial: trial.user_attrs["run_id"])]
+
+    # ------------------------------------------------------------------ coordinator
+    def enqueue(self, specs: list[RunSpec], protocol: dict[str, int], retry_failed: bool = False) -> list[RunSpec]:
+        """Queue every spec the study does not hold yet (and, with ``retry_failed``, those whose every attempt failed);
+        returns the specs queued now."""
+        known = self.run_states()
+        queued = []
+        for spec in specs:
+            state = known.get(spec.run_id)
+            if state is None or (retry_failed and state.state in (TrialState.FAIL, TrialState.PRUNED)):
+                self.study.enqueue_trial({}, user_attrs={**asdict(spec), "run_id": spec.run_id, "protocol": protocol})
+                queued.append(spec)
+        return queued
+
+    # ------------------------------------------------------------------ workers
+    def retry_stale(self) -> None:
+        """Fail the RUNNING trials whose heartbeat stopped (their worker died) and queue them again."""
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(self.study)
+
+    def claim(self) -> FrozenTrial | None:
+        """Move one WAITING run to RUNNING for this process (None when nothing waits); duplicates are pruned."""
+        for trial in self.storage.get_all_trials(self.study_id, deepcopy=False, states=(TrialState.WAITING,)):
+            try:
+                if not self.storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
+                    continue
+            except optuna.exceptions.UpdateFinishedTrialError:
+                continue
+            self.storage.record_heartbeat(trial._trial_id)  # from now on a dead worker shows as a stale trial
+            if "run_id" not in trial.user_attrs:  # a trial someone else enqueued into this study: not a run
+                self.storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+                continue
+            if self._duplicate(trial):
+                self.storage.set_trial_user_attr(trial._trial_id, "error", "duplicate: another trial has this run")
+                self.storage.set_trial_state_values(trial._trial_id, state=TrialState.PRUNED)
+                continue
+            self.storage.set_trial_user_attr(trial._trial_id, "worker", worker_name())
+            return self.storage.get_trial(trial._trial_id)
+        return None
+
+    def _duplicate(self, trial: FrozenTrial) -> bool:
+        run_id = trial.user_attrs["run_id"]
+        # the lowest-numbered unfinished copy is the one that runs, whichever worker claims first
+        for other in self.trials((TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING)):
+            same = other.number != trial.number and other.user_attrs["run_id"] == run_id
+            if same and (other.state == TrialState.COMPLETE or other.number < trial.number):
+                return True
+        return False
+
+    def set(self, trial: FrozenTrial, key: str, value: Any) -> None:
+        self.storage.set_trial_user_attr(trial._trial_id, key, value)
+
+    def heartbeat(self, trial: FrozenTrial) -> None:
+        self.storage.record_heartbeat(trial._trial_id)
+
+    def complete(self, trial: FrozenTrial, record: dict[str, Any]) -> bool:
+        """Store the run's record as attributes and finish the trial; False if the trial was taken from this worker
+        meanwhile (its heartbeat went stale and the run was queued again: that attempt's result counts instead)."""
+        try:
+            for key, value in record.items():
+                self.set(trial, key, value)
+            return self.storage.set_trial_state_values(trial._trial_id, TrialState.COMPLETE, [record["final_mean"]])
+        except optuna.exceptions.UpdateFinishedTrialError:
+            return False
+
+    def fail(self, trial: FrozenTrial, error: str) -> None:
+        try:
+            self.set(trial, "error", error)
+            self.storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            pass
+
+
+def run_record(trial: FrozenTrial) -> dict[str, Any]:
+    """A finished trial's record: its user attributes less the worker's bookkeeping."""
+    return {key: value for key, value in trial.user_attrs.items() if key not in BOOKKEEPING}
+
+
+def run_spec(trial: FrozenTrial) -> RunSpec:
+    attrs = trial.user_attrs
+    return RunSpec(attrs["algo"], attrs["env"], int(attrs["seed"]), int(attrs["budget"]), attrs["variant"],
+                   dict(attrs.get("params", {})))  # fmt: skip
