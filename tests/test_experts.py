@@ -172,5 +172,5 @@ def test_policy_obs_dims_makes_the_policy_ignore_the_later_entries(tmp_path: Pat
     assert not np.allclose(actions[0], actions[2])  # the kept entries still matter
     config = json.loads((run_dir / "config.json").read_text())
     assert config["hyperparams"]["policy_kwargs"]["features_extractor_class"].endswith("policies.ObservationPrefix")
-    with pytest.raises(ValueError, match="--policy-obs-dims 12"):
+    with pytest.raises(ValueError, match="ObservationPrefix size 12"):
         _train(tmp_path / "too_many", 1024, "--policy-obs-dims", "12")
