@@ -28,8 +28,9 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     KL trust region and the linearised constraint MMD^2(agent, demos) <= d_k (Sec. 3.2, eq.
     approx_objective), solved in closed form on its dual (eq. dual, solution); when no point of the trust
     region satisfies the constraint it takes the recovery step, natural-gradient descent on MMD^2 (Sec.
-    3.3, eq. recovery). A backtracking line search checks the KL, the reward surrogate and the predicted
-    MMD^2 change, and the tolerance is annealed, d_{k+1} = d_k (1 + epsilon) (eq. 4).
+    3.3, eq. recovery). A backtracking line search accepts the first point with KL <= delta and a predicted
+    MMD^2 change <= max(-c, 0), and asks for a better reward surrogate only while the constraint holds
+    (c <= 0), as CPO does; the tolerance is annealed, d_{k+1} = d_k (1 + epsilon) (eq. 4).
 
     A batch that carries no reward at all (common on sparse tasks) says nothing about the return; its
     reward gradient is set to zero and the step is the recovery step (case ``"no_reward"``): with nothing
@@ -41,7 +42,9 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     statistics, clipped or one-hot action], standardised by the demos' statistics.
 
     :param tolerance: d_0. With ``tolerance_scale="initial"`` (default) a fraction of the MMD^2 of the
-        first batch (that of the untrained policy); with ``"absolute"`` the raw MMD^2 value of the paper's
+        first batch (that of the untrained policy), floored at the estimator's noise level K (1/n + 1/m) (K
+        kernels, n batch and m demo pairs) with a warning, so that a first MMD^2 <= 0 (a behaviour-cloned or
+        warm-started policy) cannot give d_0 <= 0; with ``"absolute"`` the raw MMD^2 value of the paper's
         eq. final_objective (the paper uses 1e-3 on its own, unreported, MMD scale)
     :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
     :param tolerance_scale: ``"initial"`` or ``"absolute"``, how ``tolerance`` is read (see above).
