@@ -122,11 +122,24 @@ class CostRolloutBuffer(RolloutBuffer):
             self.costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, self.cost_gae_lambda
         )
 
+    #: generator of the sample order of :meth:`get`; the demo-guided models set theirs, seeded from the
+    #: model's seed. None: numpy's global generator, as SB3's ``RolloutBuffer``.
+    rng: np.random.Generator | None = None
+
     def get(self, batch_size: int | None = None) -> Generator[CostRolloutBufferSamples, None, None]:  # type: ignore[override]
+        """SB3's ``RolloutBuffer.get`` (shuffled samples, in minibatches or all at once) with the cost arrays,
+        the order drawn from :attr:`rng`: with ``sub_sampling_factor`` > 1 it decides which samples TRPO keeps."""
+        assert self.full, "get() needs a full buffer"
+        n_samples = self.buffer_size * self.n_envs
+        indices = (self.rng if self.rng is not None else np.random).permutation(n_samples)
         if not self.generator_ready:
-            for name in ("cost_advantages", "cost_returns", "cost_values", "costs"):
+            names = ("observations", "actions", "values", "log_probs", "advantages", "returns")
+            for name in (*names, "cost_advantages", "cost_returns", "cost_values", "costs"):
                 self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
-        yield from super().get(batch_size)  # type: ignore[misc]
+            self.generator_ready = True
+        batch_size = n_samples if batch_size is None else batch_size
+        for start in range(0, n_samples, batch_size):
+            yield self._get_samples(indices[start : start + batch_size])
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> CostRolloutBufferSamples:  # type: ignore[override]
         data = (

@@ -318,6 +318,8 @@ class DemoGuidedTRPO(TRPO):
         self._numpy_rng = np.random.default_rng(numpy_seed)
         self._torch_rng = th.Generator(device=self.device)
         self._torch_rng.manual_seed(int(torch_seed.generate_state(1, np.uint64)[0] >> np.uint64(1)))
+        if getattr(self, "rollout_buffer", None) is not None:
+            self.rollout_buffer.rng = self._numpy_rng
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """SB3's seeding (python, numpy, torch, action space, env), and the package's own generators."""
