@@ -70,6 +70,9 @@ class CostRolloutBuffer(RolloutBuffer):
     cost_values: np.ndarray
     cost_returns: np.ndarray
     cost_advantages: np.ndarray
+    #: (step, env) of each episode a time limit cut during the rollout, and its terminal observation
+    truncated_steps: list[tuple[int, int]]
+    terminal_observations: list[np.ndarray]
 
     def __init__(
         self,
@@ -95,6 +98,8 @@ class CostRolloutBuffer(RolloutBuffer):
         self.cost_values = np.zeros(shape, dtype=np.float32)
         self.cost_returns = np.zeros(shape, dtype=np.float32)
         self.cost_advantages = np.zeros(shape, dtype=np.float32)
+        self.truncated_steps = []
+        self.terminal_observations = []
         super().reset()
 
     def flat_view(self, name: str) -> np.ndarray:
@@ -107,19 +112,50 @@ class CostRolloutBuffer(RolloutBuffer):
         """Write the per-step costs, given in the time-major order of :meth:`flat_view`."""
         self.costs = np.asarray(costs, dtype=np.float32).reshape(self.buffer_size, self.n_envs)
 
-    def compute_cost_returns(self, cost_values: np.ndarray, last_cost_values: np.ndarray, dones: np.ndarray) -> None:
-        """Monte-Carlo cost-to-go (GAE with lambda = 1), bootstrapped with ``last_cost_values`` at the rollout end."""
+    def record_truncation(self, step: int, env: int, terminal_observation: np.ndarray) -> None:
+        """Note that a time limit ended the episode of env ``env`` at rollout step ``step``, in ``terminal_observation``."""
+        self.truncated_steps.append((step, env))
+        self.terminal_observations.append(np.asarray(terminal_observation))
+
+    def _bootstrapped_costs(self, truncation_values: np.ndarray | None) -> np.ndarray:
+        """The costs, plus ``cost_gamma * V_c(terminal observation)`` at each truncated step when values are given
+        (SB3's time-limit bootstrap of the reward, applied to the cost)."""
+        if truncation_values is None or not self.truncated_steps:
+            return self.costs
+        steps, envs = np.asarray(self.truncated_steps).T
+        costs = self.costs.copy()
+        costs[steps, envs] += self.cost_gamma * np.asarray(truncation_values, dtype=np.float32).reshape(-1)
+        return costs
+
+    def compute_cost_returns(
+        self,
+        cost_values: np.ndarray,
+        last_cost_values: np.ndarray,
+        dones: np.ndarray,
+        truncation_values: np.ndarray | None = None,
+    ) -> None:
+        """Monte-Carlo cost-to-go (GAE with lambda = 1), bootstrapped with ``last_cost_values`` at the rollout end and,
+        given ``truncation_values`` (V_c of :attr:`terminal_observations`), at the time-limit truncations."""
         self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
+        costs = self._bootstrapped_costs(truncation_values)
         advantages = discounted_gae(
-            self.costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, 1.0
+            costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, 1.0
         )
         self.cost_returns = advantages + self.cost_values
 
-    def compute_cost_advantages(self, cost_values: np.ndarray, last_cost_values: np.ndarray, dones: np.ndarray) -> None:
-        """GAE(cost_gae_lambda) cost advantages from (refitted) cost-critic values."""
+    def compute_cost_advantages(
+        self,
+        cost_values: np.ndarray,
+        last_cost_values: np.ndarray,
+        dones: np.ndarray,
+        truncation_values: np.ndarray | None = None,
+    ) -> None:
+        """GAE(cost_gae_lambda) cost advantages from (refitted) cost-critic values, bootstrapped as
+        :meth:`compute_cost_returns`."""
         self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
+        costs = self._bootstrapped_costs(truncation_values)
         self.cost_advantages = discounted_gae(
-            self.costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, self.cost_gae_lambda
+            costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, self.cost_gae_lambda
         )
 
     #: generator of the sample order of :meth:`get`; the demo-guided models set theirs, seeded from the

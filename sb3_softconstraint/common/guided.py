@@ -173,6 +173,42 @@ class _RewardWatch:
         self.inner.on_rollout_end()
 
 
+class _TruncationRecorder:
+    """Wraps the rollout callback to keep, in the cost buffer, where a time limit cut an episode and its terminal
+    observation (``infos[i]["terminal_observation"]``, VecNormalize'd as the buffer's), for the cost bootstrap.
+
+    Read at ``update_locals`` and kept once ``on_step`` confirms the step, as :class:`_RewardWatch` does: the extra
+    ``update_locals`` after SB3's rollout loop repeats the last step's infos.
+    """
+
+    def __init__(self, inner: BaseCallback, buffer: CostRolloutBuffer):
+        self.inner = inner
+        self.buffer = buffer
+        self._pending: list[tuple[int, int, np.ndarray]] = []
+
+    def on_rollout_start(self) -> None:
+        self._pending = []
+        self.inner.on_rollout_start()
+
+    def update_locals(self, locals_: dict[str, Any]) -> None:
+        step = int(locals_["n_steps"])
+        self._pending = [
+            (step, env, info["terminal_observation"])
+            for env, (done, info) in enumerate(zip(locals_["dones"], locals_["infos"], strict=True))
+            if done and info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None
+        ]
+        self.inner.update_locals(locals_)
+
+    def on_step(self) -> bool:
+        for step, env, terminal_observation in self._pending:
+            self.buffer.record_truncation(step, env, terminal_observation)
+        self._pending = []
+        return self.inner.on_step()
+
+    def on_rollout_end(self) -> None:
+        self.inner.on_rollout_end()
+
+
 @document_parameters
 class DemoGuidedTRPO(TRPO):
     """
@@ -222,6 +258,7 @@ class DemoGuidedTRPO(TRPO):
         mmd_max_batch_samples: int | None = None,
         cost_gamma: float = 0.99,
         cost_gae_lambda: float = 0.95,
+        cost_truncation_bootstrap: bool = False,
         cost_critic_net_arch: Sequence[int] | None = (64, 64),
         cost_learning_rate: float | None = None,
         center_cost: bool = True,
@@ -280,6 +317,7 @@ class DemoGuidedTRPO(TRPO):
         self.mmd_max_batch_samples = mmd_max_batch_samples
         self.cost_gamma = cost_gamma
         self.cost_gae_lambda = cost_gae_lambda
+        self.cost_truncation_bootstrap = cost_truncation_bootstrap
         self.cost_critic_net_arch = cost_critic_net_arch
         self.cost_learning_rate = cost_learning_rate
         self.center_cost = center_cost
@@ -386,6 +424,8 @@ class DemoGuidedTRPO(TRPO):
 
     # ------------------------------------------------------------------ rollouts
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer, n_rollout_steps: int) -> bool:
+        if self.uses_mmd and self.cost_truncation_bootstrap:
+            callback = _TruncationRecorder(callback, rollout_buffer)  # type: ignore[assignment]
         watch = _RewardWatch(callback)
         done = super().collect_rollouts(env, watch, rollout_buffer, n_rollout_steps)  # type: ignore[arg-type]
         self._rollout_has_reward = watch.seen_reward
@@ -484,6 +524,13 @@ class DemoGuidedTRPO(TRPO):
             obs_t = preprocess_obs(obs_as_tensor(obs, self.device), self.observation_space, normalize_images=False)
             return self.cost_critic(obs_t.reshape(len(obs_t), -1).float()).flatten().cpu().numpy()
 
+    def _truncation_cost_values(self) -> np.ndarray | None:
+        """V_c of the terminal observations of the episodes a time limit cut, for the cost bootstrap (None: off)."""
+        buffer = self.rollout_buffer
+        if not self.cost_truncation_bootstrap or not buffer.terminal_observations:
+            return None
+        return self._cost_values(np.stack(buffer.terminal_observations))
+
     def _fit_critics(self) -> None:
         """Fit the value critic (as TRPO) and the cost critic on this batch's Monte-Carlo cost-to-go.
 
@@ -495,7 +542,10 @@ class DemoGuidedTRPO(TRPO):
         obs_np = buffer.flat_view("observations")
         if self.uses_mmd:
             buffer.compute_cost_returns(
-                self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts
+                self._cost_values(obs_np),
+                self._cost_values(self._last_obs),
+                self._last_episode_starts,
+                self._truncation_cost_values(),
             )
         obs = obs_as_tensor(obs_np, self.device)
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
@@ -524,8 +574,12 @@ class DemoGuidedTRPO(TRPO):
                     cost_losses.append(cost_loss.item())
         self.logger.record("train/value_loss", float(np.mean(value_losses)))
         if self.uses_mmd:
+            # The refit critic bootstraps the advantages, as it is their baseline.
             buffer.compute_cost_advantages(
-                self._cost_values(obs_np), self._cost_values(self._last_obs), self._last_episode_starts
+                self._cost_values(obs_np),
+                self._cost_values(self._last_obs),
+                self._last_episode_starts,
+                self._truncation_cost_values(),
             )
             self.logger.record("train/cost_value_loss", float(np.mean(cost_losses)))
             self.logger.record(

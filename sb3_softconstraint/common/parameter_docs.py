@@ -53,6 +53,8 @@ SHARED_PARAMETERS: dict[str, str] = {
     "at every pair); None for all",
     "cost_gamma": "discount factor of the cost returns",
     "cost_gae_lambda": "GAE lambda of the cost advantages",
+    "cost_truncation_bootstrap": "add ``cost_gamma * V_c(terminal observation)`` to the cost of a step where a time "
+    "limit cut the episode, as SB3 does for the reward; False: a truncation ends the cost returns as a termination",
     "cost_critic_net_arch": "hidden layers of the cost critic (with the policy's activation); None: the policy's "
     "value network layout. Small by default: the witness is a smooth function and the cost-critic fit runs every "
     "update beside the value fit",
