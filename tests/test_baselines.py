@@ -85,19 +85,44 @@ def test_penalty_schedule_is_validated():
         MMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", penalty_schedule="cosine")
 
 
+class RecordedRewards(gym.Wrapper):
+    """Keeps every reward the environment paid, before any algorithm reshapes it."""
+
+    def __init__(self, env: gym.Env, rewards: list):
+        super().__init__(env)
+        self.rewards = rewards
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.rewards.append(float(reward))
+        return obs, reward, terminated, truncated, info
+
+
 def test_pofd_discriminator_separates_demos_from_a_random_policy(pendulum_demos):
-    model = POfD("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, discriminator_steps=200, **TINY)
+    paid: list[float] = []
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=0, wrapper_class=RecordedRewards, wrapper_kwargs={"rewards": paid})
+    model = POfD("MlpPolicy", env, demos=pendulum_demos, seed=0, discriminator_steps=200, pofd_coef=0.5, **TINY)
     collect_one_batch(model)  # the initial policy is close to random: N(0, 1) torques
     agent_x, demo_x = model._standardised_features()
     with th.no_grad():
         agent_right = (model.discriminator(agent_x) > 0).float().mean()
         demo_right = (model.discriminator(demo_x) <= 0).float().mean()
     assert 0.5 * float(agent_right + demo_right) > 0.9
-    # The reshaped reward is higher near the demos.
-    assert model.demo_bonus(demo_x).mean() > 2 * model.demo_bonus(agent_x).mean()
-    rewards_with_bonus = model.rollout_buffer.rewards.copy()
     assert model.logger.name_to_value["train/discriminator_accuracy"] > 0.9
-    assert not np.allclose(rewards_with_bonus, 0)
+    # The reshaped reward is higher near the demos.
+    bonus = model.demo_bonus(agent_x).numpy()
+    assert model.demo_bonus(demo_x).mean() > 2 * bonus.mean()
+    # The buffer holds r + lambda * (-log D(x)) of each step (128 steps: no time-limit bootstrap inside), ...
+    buffer = model.rollout_buffer
+    assert len(paid) == model.n_steps and np.ptp(bonus) > 0.1
+    np.testing.assert_allclose(buffer.flat_view("rewards"), np.array(paid) + 0.5 * bonus, rtol=1e-5, atol=1e-5)
+    # ... and the returns and advantages are those of the reshaped reward (recomputed after reshaping).
+    returns, advantages = buffer.returns.copy(), buffer.advantages.copy()
+    with th.no_grad():
+        last_values = model.policy.predict_values(th.as_tensor(model._last_obs))
+    buffer.compute_returns_and_advantage(last_values, model._last_episode_starts)
+    np.testing.assert_allclose(returns, buffer.returns, rtol=1e-6)
+    np.testing.assert_allclose(advantages, buffer.advantages, rtol=1e-6)
 
 
 def test_bc_lowers_nll_and_clones_a_cartpole_controller():
@@ -121,18 +146,26 @@ def test_bc_lowers_nll_and_clones_a_cartpole_controller():
     assert expert_return > 300 and cloned >= 0.8 * expert_return
 
 
-def test_pretrained_trpo_clones_once_and_save_load_keeps_state(pendulum_demos, tmp_path):
+def test_pretrained_trpo_clones_once_and_save_load_keeps_state(pendulum_demos, tmp_path, monkeypatch):
+    from sb3_softconstraint.baselines import pretrain
+
+    calls = []
+
+    def counted_pretrain_policy(*args, **kwargs):
+        calls.append(len(calls))
+        return pretrain_policy(*args, **kwargs)
+
+    monkeypatch.setattr(pretrain, "pretrain_policy", counted_pretrain_policy)
     model = PretrainedTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, pretrain_epochs=5, seed=0, **TINY)
     model.learn(128)
-    assert model.pretrained_ and len(model.pretrain_history_) == 5
+    model.learn(128, reset_num_timesteps=False)
+    assert calls == [0] and model.pretrained_ and len(model.pretrain_history_) == 5
     model.save(tmp_path / "pre")
     loaded = PretrainedTRPO.load(tmp_path / "pre", env=model.env, demos=pendulum_demos, pretrain_epochs=5)
-    assert loaded.pretrained_
-    before = actor_vector(loaded).clone()
+    assert loaded.pretrained_ and loaded.pretrain_history_ == model.pretrain_history_
     loaded.learn(128, reset_num_timesteps=False)
-    # No second cloning: the history is untouched and only one TRPO update ran.
-    assert len(loaded.pretrain_history_) == 5 and loaded._n_updates == 2
-    assert before.shape == actor_vector(loaded).shape
+    # No second cloning, neither in a second learn() nor after load(): one call, the first history kept.
+    assert calls == [0] and loaded.pretrain_history_ == model.pretrain_history_ and loaded._n_updates == 3
 
 
 @pytest.mark.parametrize("algo", [MMDImitation, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO, POfD, PretrainedTRPO])
@@ -159,5 +192,8 @@ def test_save_load_keeps_every_piece_of_state(algo, pendulum_demos, tmp_path):
 @pytest.mark.parametrize("algo", [MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO])
 def test_discrete_actions(algo, cartpole_demos):
     model = algo("MlpPolicy", "CartPole-v1", demos=cartpole_demos, seed=0, **TINY)
+    before = actor_vector(model).clone()
     model.learn(256)
-    assert model._n_updates == 2
+    assert model._n_updates == 2 and not th.equal(before, actor_vector(model))
+    if algo.uses_mmd:  # the one-hot features themselves: tests/test_model_paths.py
+        assert np.isfinite(model.logger.name_to_value["train/mmd2"]) and model.kernel_bandwidth_[0] > 0
