@@ -70,7 +70,8 @@ def summary(grid: Grid) -> dict[str, Any]:
 def format_summary(result: dict[str, Any], where: str) -> str:
     counts = result["counts"]
     retried = result["retried_attempts"]
-    retried = f" ({retried} attempt{'s' if retried > 1 else ''} of a dead worker retried)" if retried else ""
+    plural = "s of dead workers" if retried > 1 else " of a dead worker"
+    retried = f" ({retried} attempt{plural} retried)" if retried else ""
     lines = [f"{where}: {sum(counts.values())} runs: {counts['done']} done, {counts['running']} running, "
              f"{counts['waiting']} waiting, {counts['failed']} failed{retried}"]  # fmt: skip
     for entry in result["running"]:
