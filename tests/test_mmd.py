@@ -3,7 +3,9 @@ Tests for sb3_softconstraint.common.mmd, checked against independent brute-force
 pairs in numpy float64, scipy distances, finite differences), never against the module's own output.
 """
 
+import inspect
 import math
+import re
 import subprocess
 import sys
 import textwrap
@@ -274,41 +276,54 @@ def test_errors() -> None:
 _MEMORY_SCRIPT = textwrap.dedent(
     """
     import resource, sys, torch
-    from sb3_softconstraint.common.mmd import mmd2
+    from sb3_softconstraint.common.mmd import mmd2, witness
     n, m, d, chunk = (int(v) for v in sys.argv[1:5])
+    torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(n, d, generator=gen).requires_grad_(True)
     y = torch.randn(m, d, generator=gen) + 0.1
-    mmd2(x[:10].detach(), y[:10], 4.0)  # warm up torch's lazy allocations before the baseline
+    # warm up torch's lazy allocations before the baseline
+    mmd2(x[:10].detach(), y[:10], 4.0).item(), witness(x[:10].detach(), x[:10].detach(), y[:10], 4.0)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     value = mmd2(x, y, 4.0, chunk_size=chunk)
     value.backward()
+    cost = witness(x.detach(), x.detach(), y, 4.0, chunk_size=chunk)
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    assert torch.isfinite(value) and torch.isfinite(x.grad).all()
+    assert torch.isfinite(value) and torch.isfinite(x.grad).all() and torch.isfinite(cost).all()
     print((after - before) * 1024)  # ru_maxrss is in KiB on Linux
     """
 )
+
+
+def documented_memory_bound() -> tuple[int, int, int, int]:
+    """(n, m, d, bound in bytes) as ``mmd2``'s docstring states them."""
+    doc = " ".join(mmd2.__doc__.split())
+    sizes = re.search(r"for n = ([\d,]+) and m = ([\d,]+) points, d = (\d+), float32, one bandwidth and the default", doc)
+    bound = re.search(r"peak memory by less than (\d+) MiB", doc)
+    assert sizes and bound, "mmd2's docstring no longer states its memory bound"
+    n, m, d = (int(v.replace(",", "")) for v in sizes.groups())
+    return n, m, d, int(bound.group(1)) * 2**20
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss units are platform specific")
 def test_memory_is_bounded() -> None:
     """
-    Peak RSS of mmd2 (forward and backward w.r.t. x) on 3,000 x 16,000 points, d=20, float32, chunk_size=2048.
+    The bound in ``mmd2``'s docstring, at the sizes it names (16,000 x 100,000 points, d = 20, float32, the default
+    chunk_size): forward, backward with respect to x and the witness raise the peak RSS by less than 150 MiB.
 
-    A non-chunked implementation holds the 16,000 x 16,000 float32 demo kernel matrix (1 GB) and its intermediates:
-    about 3 GB peak measured for a plain autograd version. The chunked one needs O(chunk_size^2 + (n + m) d) memory
-    whatever n * m: at most three chunk_size^2 buffers (16 MiB each here, 64 MiB each at the default chunk_size=4096)
-    plus O((n + m) d) copies and float64 gradient accumulators. Bound for 16,000 x 100,000 points, d=20, float32,
-    default chunk_size: 3 * 64 MiB + ~30 MiB < 250 MiB above the baseline (measured: +126 MiB for forward, backward and
-    witness together, 412 MiB peak RSS for the whole process including torch itself).
+    A non-chunked implementation holds the 16,000 x 100,000 kernel matrix (6.1 GiB in float32); a chunk of 8192
+    already breaks the bound (+311 MiB measured). About 50 s on one core (the 100,000^2 / 2 demo self-sum dominates).
     """
+    n, m, d, bound = documented_memory_bound()
+    chunk = inspect.signature(mmd2).parameters["chunk_size"].default
+    assert (n, m, d, bound, chunk) == (16_000, 100_000, 20, 150 * 2**20, 4096)
     result = subprocess.run(
-        [sys.executable, "-c", _MEMORY_SCRIPT, "3000", "16000", "20", "2048"],
+        [sys.executable, "-c", _MEMORY_SCRIPT, str(n), str(m), str(d), str(chunk)],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,
         check=True,
     )
     peak_increase = int(result.stdout.strip().splitlines()[-1])
-    assert peak_increase < 1024**3, f"peak RSS grew by {peak_increase / 2**20:.0f} MiB"
+    assert peak_increase < bound, f"peak RSS grew by {peak_increase / 2**20:.0f} MiB"

@@ -307,6 +307,16 @@ def mmd2(
     mean_{i != j} k(x_i, x_j) + mean_{i != j} k(y_i, y_j) - 2 mean_{i, j} k(x_i, y_j)
     and can be negative; the biased one (V-statistic) includes the diagonal terms and is non-negative.
 
+    Memory: the kernel is evaluated block by block into reused ``chunk_size x chunk_size`` buffers of the input dtype
+    (one for a single bandwidth, up to three for a sequence of them: the sum and its terms), beside O((n + m) d)
+    shifted copies of the samples and float64 accumulators; the kernel matrix is never stored, neither forward nor
+    backward. Bound: for n = 16,000 and m = 100,000 points, d = 20, float32, one bandwidth and the default
+    chunk_size = 4096, the forward pass, the backward pass with respect to ``x`` and :func:`witness` at the n points
+    together raise the process's peak memory by less than 150 MiB (measured on Linux: +119 MiB with one torch
+    thread, +102 MiB with two; a 16,000 x 100,000 float32 kernel matrix alone would take 6.1 GiB). Each chunk_size^2
+    buffer is 64 MiB at the default, so three bandwidths add up to 128 MiB (measured: +226 MiB) and
+    ``chunk_size=8192`` quadruples it (measured: +311 MiB).
+
     :param x: first sample (e.g. the agent's), shape (n, d)
     :param y: second sample (e.g. the demonstrations), shape (m, d)
     :param bandwidth: kernel width sigma, or a sequence of widths: the kernel is then the sum of the Gaussian kernels
