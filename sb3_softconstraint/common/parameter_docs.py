@@ -51,10 +51,13 @@ SHARED_PARAMETERS: dict[str, str] = {
     "mmd_max_demo_samples": "at most this many demo pairs (resampled every update) enter MMD^2 and the witness; None for all",
     "mmd_max_batch_samples": "at most this many batch pairs enter MMD^2 and the witness (the cost is still evaluated "
     "at every pair); None for all",
-    "cost_gamma": "discount factor of the cost returns",
-    "cost_gae_lambda": "GAE lambda of the cost advantages",
+    "cost_gamma": "discount factor of the cost returns. 0.99 with ``cost_gae_lambda=0.95`` is the default because b.x "
+    "predicted the realised MMD^2 change better than with (1, 1) on sparse MountainCarContinuous (2 seeds x 15 updates; "
+    "regression slope 0.6 against 0.4, sign agreement 0.83 against 0.50; results/cost_prediction)",
+    "cost_gae_lambda": "GAE lambda of the cost advantages (see ``cost_gamma``)",
     "cost_truncation_bootstrap": "add ``cost_gamma * V_c(terminal observation)`` to the cost of a step where a time "
-    "limit cut the episode, as SB3 does for the reward; False: a truncation ends the cost returns as a termination",
+    "limit cut the episode, as SB3 does for the reward; False (default): a truncation ends the cost returns as a "
+    "termination. The measured difference was within noise on the one task measured (results/cost_prediction)",
     "cost_critic_net_arch": "hidden layers of the cost critic (with the policy's activation); None: the policy's "
     "value network layout. Small by default: the witness is a smooth function and the cost-critic fit runs every "
     "update beside the value fit",
