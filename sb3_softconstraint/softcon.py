@@ -77,6 +77,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         normalize_advantage: bool = True,
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
+        fvp_sub_sampling: int = 1,
         bandwidth: float | Sequence[float] | None = None,
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
@@ -128,6 +129,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             normalize_advantage=normalize_advantage,
             target_kl=target_kl,
             sub_sampling_factor=sub_sampling_factor,
+            fvp_sub_sampling=fvp_sub_sampling,
             bandwidth=bandwidth,
             mmd_estimator=mmd_estimator,
             mmd_max_demo_samples=mmd_max_demo_samples,
@@ -160,6 +162,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             proposal.info.update(info)
             return proposal
 
+        # v = H^-1 g and w = H^-1 b, sharing each Fisher product.
+        problem.solve_v_and_w()
         # Round-off of q and s is judged against their Cauchy-Schwarz bounds |g||v|, |b||w|: scale-free.
         step = trust_region_step(
             problem.q, problem.r, problem.s, violation, delta, q_ref=problem.q_ref, s_ref=problem.s_ref

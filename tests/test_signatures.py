@@ -35,11 +35,13 @@ FIXED_BY_BASE = {"rollout_buffer_class", "rollout_buffer_kwargs"}
 TRPO_PARAMETERS = {
     name: param for name, param in inspect.signature(TRPO.__init__).parameters.items() if name not in {"self", *FIXED_BY_BASE}
 }
-#: the base's parameters beyond TRPO's, besides the demos and the feature map (which POfD shares)
+#: the base's parameters of the policy step beyond TRPO's, which every algorithm shares
+STEP_PARAMETERS = {"fvp_sub_sampling"}
+#: the base's parameters beyond TRPO's, besides the demos, the feature map (which POfD shares) and the step's
 MMD_PARAMETERS = [
     name
     for name in inspect.signature(DemoGuidedTRPO.__init__).parameters
-    if name not in {*TRPO_PARAMETERS, "self", "demos", "demo_features"}
+    if name not in {*TRPO_PARAMETERS, *STEP_PARAMETERS, "self", "demos", "demo_features"}
 ]
 
 
@@ -118,6 +120,7 @@ def test_shared_parameters_agree_with_the_base(cls):
     assert (set(MMD_PARAMETERS) <= set(params)) is cls.uses_mmd
     assert not cls.uses_mmd or set(params) >= set(base)
     assert cls.uses_mmd or not set(MMD_PARAMETERS) & set(params)
+    assert set(params) >= STEP_PARAMETERS
 
 
 def test_own_defaults_are_kept():

@@ -18,10 +18,10 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib import TRPO
-from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from sb3_contrib.common.utils import flat_grad
 from sb3_contrib.trpo.policies import CnnPolicy, MlpPolicy
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.distributions import kl_divergence
+from stable_baselines3.common.distributions import Distribution, kl_divergence
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
 from stable_baselines3.common.torch_layers import create_mlp
@@ -33,6 +33,7 @@ from torch.nn import functional as F
 
 from sb3_softconstraint.common.buffers import CostRolloutBuffer
 from sb3_softconstraint.common.demos import Demonstrations
+from sb3_softconstraint.common.fisher import CG_START_SCALE, AutogradFisher, MlpFisher, batched_conjugate_gradient
 from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
 from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
@@ -78,9 +79,10 @@ class LinearisedProblem:
 
     ``g`` and ``b`` are the gradients of the reward and cost surrogates over the actor parameters;
     ``fisher_product(x)`` is sb3-contrib's damped Fisher-vector product H x and ``solve(x)`` is H^-1 x by
-    conjugate gradient on it.
+    conjugate gradient on it, for one vector or for each row of a (k, n) block in one batched solve.
     ``v = H^-1 g`` and ``w = H^-1 b`` are solved on first use, so an algorithm pays only for the
-    solves it needs. ``evaluate()`` returns, at the current actor parameters, the change of the
+    solves it needs; one that needs both calls :meth:`solve_v_and_w` first, which shares each Fisher product
+    between the two. ``evaluate()`` returns, at the current actor parameters, the change of the
     reward surrogate, the change of the cost surrogate (the predicted change of MMD^2) and the
     mean KL to theta_k.
     """
@@ -100,6 +102,15 @@ class LinearisedProblem:
     @cached_property
     def w(self) -> th.Tensor:
         return self.solve(self.b)
+
+    def solve_v_and_w(self) -> None:
+        """v and w (those not solved yet) in one batched conjugate gradient, g's first as on first use."""
+        rhs = {"v": self.g, "w": self.b} if self.has_reward else {"w": self.b}
+        missing = [name for name in rhs if name not in self.__dict__]
+        if missing:
+            solutions = self.solve(th.stack([rhs[name] for name in missing]))
+            for name, solution in zip(missing, solutions, strict=True):
+                self.__dict__[name] = solution  # where cached_property keeps its value
 
     @property
     def q(self) -> float:
@@ -252,6 +263,7 @@ class DemoGuidedTRPO(TRPO):
         normalize_advantage: bool = True,
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
+        fvp_sub_sampling: int = 1,
         bandwidth: float | Sequence[float] | None = None,
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
@@ -279,6 +291,8 @@ class DemoGuidedTRPO(TRPO):
         _check_unit_interval("cost_gae_lambda", cost_gae_lambda)
         if cost_learning_rate is not None and not (isinstance(cost_learning_rate, int | float) and cost_learning_rate > 0):
             raise ValueError(f"cost_learning_rate must be None (use learning_rate) or > 0, got {cost_learning_rate!r}")
+        if isinstance(fvp_sub_sampling, bool) or not isinstance(fvp_sub_sampling, int | np.integer) or fvp_sub_sampling < 1:
+            raise ValueError(f"fvp_sub_sampling must be an integer >= 1 (1: every pair), got {fvp_sub_sampling!r}")
         if demo_features is not None and not callable(demo_features):
             raise ValueError(f"demo_features must be a callable (obs, acts) -> features, got {type(demo_features).__name__}")
         super().__init__(
@@ -308,6 +322,7 @@ class DemoGuidedTRPO(TRPO):
             device=device,
             _init_setup_model=False,
         )
+        self.fvp_sub_sampling = int(fvp_sub_sampling)
         self.demos = demos
         self.demo_features = demo_features
         self.demos_reference: str | None = None
@@ -618,13 +633,22 @@ class DemoGuidedTRPO(TRPO):
 
         reward_objective, cost_objective, kl_div = surrogates()
         self.policy.optimizer.zero_grad()
-        actor_params, g, grad_kl, _ = self._compute_actor_grad(kl_div, reward_objective)
+        fisher_products = self._fisher_products(data.observations, old_distribution, kl_div)
+        actor_params = fisher_products.params
+        g = flat_grad(reward_objective, actor_params, retain_graph=True)
         b = flat_grad(cost_objective, actor_params, retain_graph=True) if self.uses_mmd else th.zeros_like(g)
-        hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
         reward_0, cost_0 = reward_objective.item(), cost_objective.item()
 
-        def solve(vector: th.Tensor) -> th.Tensor:
-            return conjugate_gradient_solver(hvp, vector, max_iter=self.cg_max_steps).detach()
+        def solve(rhs: th.Tensor) -> th.Tensor:
+            """H^-1 of each row of ``rhs`` (k, n), or of one vector, in one batched conjugate gradient."""
+            block = rhs.reshape(-1, rhs.shape[-1])
+            # sb3-contrib's start, 1e-4 N(0, 1) from torch's generator, one draw per right-hand side in order: a
+            # truncated CG keeps part of its start, and so the steps stay those of separate solves.
+            start = th.stack([CG_START_SCALE * th.randn_like(row) for row in block])
+            solution = batched_conjugate_gradient(
+                fisher_products, block, start, self.cg_max_steps, early_exit=self.device.type == "cpu"
+            )
+            return solution.reshape(rhs.shape).detach()
 
         def evaluate() -> tuple[float, float, float]:
             with th.no_grad():
@@ -632,9 +656,27 @@ class DemoGuidedTRPO(TRPO):
             return float(reward) - reward_0, float(cost) - cost_0, float(kl)
 
         def fisher_product(vector: th.Tensor) -> th.Tensor:
-            return hvp(vector).detach()
+            return fisher_products(vector[None])[0].detach()
 
         return LinearisedProblem(actor_params, g.detach(), b.detach(), solve, fisher_product, evaluate, has_reward)
+
+    def _fisher_products(
+        self, obs: th.Tensor, old_distribution: Distribution, kl: th.Tensor
+    ) -> MlpFisher | AutogradFisher:
+        """The damped Fisher products at theta_k, on every ``fvp_sub_sampling``-th pair of ``obs``, for a block of
+        vectors at once: the Gauss-Newton form for SB3's MLP actors, sb3-contrib's product for the others.
+
+        ``kl`` is the mean KL on ``obs`` (with its graph), for sb3-contrib's product.
+        """
+        if self.fvp_sub_sampling > 1:
+            obs = obs[:: self.fvp_sub_sampling]
+            with th.no_grad():
+                old_distribution = copy.copy(self.policy.get_distribution(obs))
+            kl = kl_divergence(self.policy.get_distribution(obs), old_distribution).mean()
+        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        if MlpFisher.supports(self.policy, actor_params):
+            return MlpFisher(self.policy, actor_params, obs, old_distribution, self.cg_damping)
+        return AutogradFisher(self.hessian_vector_product, list(self.policy.named_parameters()), kl)
 
     def _line_search(self, problem: LinearisedProblem, proposal: StepProposal) -> tuple[bool, int, float]:
         """Backtrack along the step by ``line_search_shrinking_factor`` until ``proposal.accept`` holds.

@@ -45,6 +45,9 @@ SHARED_PARAMETERS: dict[str, str] = {
     "centred so that b keeps MMD^2's units",
     "target_kl": "delta, the radius of the KL trust region",
     "sub_sampling_factor": "use every n-th pair of the batch in the policy step",
+    "fvp_sub_sampling": "compute the Fisher-vector products of the conjugate gradient on every k-th pair of the "
+    "(sub-sampled) batch, as the original TRPO code and OpenAI baselines do: about k times cheaper solves, the "
+    "gradients g and b, the step's size and the line search's KL still on every pair. 1 (default): all pairs",
     "bandwidth": "sigma of the Gaussian kernel on the standardised features, a float or a list of floats (sum of "
     "kernels). None: the median heuristic on the first update's pooled features, then fixed.",
     "mmd_estimator": '``"unbiased"`` (default) or ``"biased"`` estimator of MMD^2',
