@@ -36,6 +36,7 @@ from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.fisher import CG_START_SCALE, AutogradFisher, MlpFisher, batched_conjugate_gradient
 from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
 from sb3_softconstraint.common.parameter_docs import document_parameters
+from sb3_softconstraint.common.rollouts import has_lean_forward, rollout_forward
 from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
 
 DemoSource = Demonstrations | str | Any
@@ -149,75 +150,16 @@ class StepProposal:
     info: dict[str, float] = field(default_factory=dict)
 
 
-class _RewardWatch:
-    """Wraps the rollout callback to note whether the environment paid any reward during the rollout.
-
-    SB3's ``collect_rollouts`` calls ``update_locals`` once per env step, right after ``env.step`` and before it
-    adds the time-limit bootstrap ``gamma V(s_T)`` to ``rewards`` in place, and then ``on_step``. After the loop it
-    calls ``update_locals`` once more, when the last step's ``rewards`` already hold that bootstrap. So the
-    rewards seen by ``update_locals`` count only once the matching ``on_step`` confirms they were a step's: the
-    extra call is never followed by ``on_step``, and a rollout whose last step is a truncation is not counted
-    as rewarded.
-    """
-
-    def __init__(self, inner: BaseCallback):
-        self.inner = inner
-        self.seen_reward = False
-        self._step_has_reward = False
-
-    def on_rollout_start(self) -> None:
-        self.seen_reward = False
-        self._step_has_reward = False
-        self.inner.on_rollout_start()
-
-    def update_locals(self, locals_: dict[str, Any]) -> None:
-        # Evaluated now: SB3 modifies ``rewards`` in place after ``on_step``.
-        self._step_has_reward = bool(np.any(np.asarray(locals_["rewards"]) != 0))
-        self.inner.update_locals(locals_)
-
-    def on_step(self) -> bool:
-        self.seen_reward = self.seen_reward or self._step_has_reward
-        self._step_has_reward = False
-        return self.inner.on_step()
-
-    def on_rollout_end(self) -> None:
-        self.inner.on_rollout_end()
-
-
-class _TruncationRecorder:
-    """Wraps the rollout callback to keep, in the cost buffer, where a time limit cut an episode and its terminal
-    observation (``infos[i]["terminal_observation"]``, VecNormalize'd as the buffer's), for the cost bootstrap.
-
-    Read at ``update_locals`` and kept once ``on_step`` confirms the step, as :class:`_RewardWatch` does: the extra
-    ``update_locals`` after SB3's rollout loop repeats the last step's infos.
-    """
-
-    def __init__(self, inner: BaseCallback, buffer: CostRolloutBuffer):
-        self.inner = inner
-        self.buffer = buffer
-        self._pending: list[tuple[int, int, np.ndarray]] = []
-
-    def on_rollout_start(self) -> None:
-        self._pending = []
-        self.inner.on_rollout_start()
-
-    def update_locals(self, locals_: dict[str, Any]) -> None:
-        step = int(locals_["n_steps"])
-        self._pending = [
-            (step, env, info["terminal_observation"])
-            for env, (done, info) in enumerate(zip(locals_["dones"], locals_["infos"], strict=True))
-            if done and info.get("TimeLimit.truncated", False) and info.get("terminal_observation") is not None
-        ]
-        self.inner.update_locals(locals_)
-
-    def on_step(self) -> bool:
-        for step, env, terminal_observation in self._pending:
-            self.buffer.record_truncation(step, env, terminal_observation)
-        self._pending = []
-        return self.inner.on_step()
-
-    def on_rollout_end(self) -> None:
-        self.inner.on_rollout_end()
+def _prefer_fused_adam(optimizer: th.optim.Optimizer) -> None:
+    """Run an Adam whose settings leave torch the choice of kernel (``foreach`` and ``fused`` unset) on its fused
+    kernel when its parameters are on the CPU, where torch would pick the one-tensor-at-a-time loop (on CUDA it
+    picks ``foreach`` itself). The update is Adam's to round-off."""
+    if type(optimizer) not in (th.optim.Adam, th.optim.AdamW):
+        return
+    for group in optimizer.param_groups:
+        on_cpu = all(param.device.type == "cpu" and param.is_floating_point() for param in group["params"])
+        if on_cpu and group.get("foreach") is None and group.get("fused") is None and not group.get("differentiable"):
+            group["fused"] = True
 
 
 @document_parameters
@@ -438,13 +380,91 @@ class DemoGuidedTRPO(TRPO):
         return self._demo_data
 
     # ------------------------------------------------------------------ rollouts
-    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer, n_rollout_steps: int) -> bool:
-        if self.uses_mmd and self.cost_truncation_bootstrap:
-            callback = _TruncationRecorder(callback, rollout_buffer)  # type: ignore[assignment]
-        watch = _RewardWatch(callback)
-        done = super().collect_rollouts(env, watch, rollout_buffer, n_rollout_steps)  # type: ignore[arg-type]
-        self._rollout_has_reward = watch.seen_reward
-        return done
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: CostRolloutBuffer, n_rollout_steps: int
+    ) -> bool:
+        """SB3's ``OnPolicyAlgorithm.collect_rollouts``, step for step, with the callback's hooks called as SB3 calls
+        them and the buffer filled with the same values; leaner (no autograd bookkeeping, the Gaussian policy's
+        step through :func:`~sb3_softconstraint.common.rollouts.rollout_forward`), and it also notes whether the
+        environment paid any reward and, with ``cost_truncation_bootstrap``, where a time limit cut an episode.
+        """
+        assert self._last_obs is not None, "No previous observation was provided"
+        self.policy.set_training_mode(False)
+        forward = partial(rollout_forward, self.policy) if has_lean_forward(self.policy) and not self.use_sde else self.policy
+        record_truncations = self.uses_mmd and self.cost_truncation_bootstrap
+
+        n_steps = 0
+        rollout_buffer.reset()
+        self._rollout_has_reward = False
+        if self.use_sde:
+            self.policy.reset_noise(env.num_envs)
+
+        callback.on_rollout_start()
+
+        while n_steps < n_rollout_steps:
+            if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
+                self.policy.reset_noise(env.num_envs)
+
+            with th.inference_mode():
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
+                actions, values, log_probs = forward(obs_tensor)
+            actions = actions.cpu().numpy()
+
+            clipped_actions = actions
+            if isinstance(self.action_space, spaces.Box):
+                if self.policy.squash_output:
+                    clipped_actions = self.policy.unscale_action(clipped_actions)
+                else:
+                    clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += env.num_envs
+            # Read now: the time-limit bootstrap below adds gamma V(s_T) to ``rewards`` in place; a step whose
+            # only reward is that bootstrap has no reward from the environment.
+            self._rollout_has_reward = self._rollout_has_reward or bool(np.any(rewards != 0))
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
+
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.reshape(-1, 1)
+
+            # SB3's time-limit bootstrap of the reward (its issue #633), and the truncation kept for the cost's.
+            for idx, done in enumerate(dones):
+                terminal_observation = infos[idx].get("terminal_observation")
+                if done and terminal_observation is not None and infos[idx].get("TimeLimit.truncated", False):
+                    terminal_obs = self.policy.obs_to_tensor(terminal_observation)[0]
+                    with th.inference_mode():
+                        terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
+                    rewards[idx] += self.gamma * terminal_value
+                    if record_truncations:
+                        rollout_buffer.record_truncation(n_steps - 1, idx, terminal_observation)
+
+            rollout_buffer.add(
+                self._last_obs,  # type: ignore[arg-type]
+                actions,
+                rewards,
+                self._last_episode_starts,  # type: ignore[arg-type]
+                values,
+                log_probs,
+            )
+            self._last_obs = new_obs  # type: ignore[assignment]
+            self._last_episode_starts = dones
+
+        with th.inference_mode():
+            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
+
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+
+        callback.update_locals(locals())
+
+        callback.on_rollout_end()
+
+        return True
 
     # ------------------------------------------------------------------ features and MMD
     def _features(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -566,28 +586,39 @@ class DemoGuidedTRPO(TRPO):
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
         cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
         actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        optimizers = [self.policy.optimizer, *([self.cost_critic_optimizer] if self.uses_mmd else [])]
+        for optimizer in optimizers:
+            _prefer_fused_adam(optimizer)
+        # The whole minibatch schedule at once: the same draws from the model's generator, in the same order.
+        rng = self._torch_rng
+        permutations = [th.randperm(len(obs), generator=rng, device=rng.device) for _ in range(self.n_critic_updates)]
+        tensors = [obs, returns]
+        if self.uses_mmd:
+            # The cost critic's input, as _cost_values gives it; indexing commutes with the preprocessing.
+            cost_inputs = preprocess_obs(obs, self.observation_space, normalize_images=False).reshape(len(obs), -1).float()
+            tensors += [cost_inputs, cost_returns]
         value_losses, cost_losses = [], []
-        for _ in range(self.n_critic_updates):
-            permutation = th.randperm(len(obs), generator=self._torch_rng, device=self._torch_rng.device).to(self.device)
-            for start in range(0, len(obs), self.batch_size):
-                idx = permutation[start : start + self.batch_size]
-                value_loss = F.mse_loss(self.policy.predict_values(obs[idx]).flatten(), returns[idx])
-                self.policy.optimizer.zero_grad()
-                value_loss.backward()
+        for permutation in permutations:
+            permutation = permutation.to(self.device)
+            # One gather per epoch; the minibatches are views of it.
+            for batch in zip(*(tensor[permutation].split(self.batch_size) for tensor in tensors), strict=True):
+                value_loss = F.mse_loss(self.policy.predict_values(batch[0]).flatten(), batch[1])
+                loss = value_loss
+                if self.uses_mmd:
+                    # The two critics share no parameter: one backward of the sum gives each its own gradient.
+                    cost_loss = F.mse_loss(self.cost_critic(batch[2]).flatten(), batch[3])
+                    loss = value_loss + cost_loss
+                    cost_losses.append(cost_loss.detach())
+                value_losses.append(value_loss.detach())
+                for optimizer in optimizers:
+                    optimizer.zero_grad()
+                loss.backward()
                 # Actor parameters (and anything shared with them) move only through the trust-region step.
                 for param in actor_params:
                     param.grad = None
-                self.policy.optimizer.step()
-                value_losses.append(value_loss.item())
-                if self.uses_mmd:
-                    obs_batch = preprocess_obs(obs[idx], self.observation_space, normalize_images=False)
-                    cost_pred = self.cost_critic(obs_batch.reshape(len(idx), -1).float()).flatten()
-                    cost_loss = F.mse_loss(cost_pred, cost_returns[idx])
-                    self.cost_critic_optimizer.zero_grad()
-                    cost_loss.backward()
-                    self.cost_critic_optimizer.step()
-                    cost_losses.append(cost_loss.item())
-        self.logger.record("train/value_loss", float(np.mean(value_losses)))
+                for optimizer in optimizers:
+                    optimizer.step()
+        self.logger.record("train/value_loss", float(th.stack(value_losses).mean()))
         if self.uses_mmd:
             # The refit critic bootstraps the advantages, as it is their baseline.
             buffer.compute_cost_advantages(
@@ -596,7 +627,7 @@ class DemoGuidedTRPO(TRPO):
                 self._last_episode_starts,
                 self._truncation_cost_values(),
             )
-            self.logger.record("train/cost_value_loss", float(np.mean(cost_losses)))
+            self.logger.record("train/cost_value_loss", float(th.stack(cost_losses).mean()))
             self.logger.record(
                 "train/cost_explained_variance",
                 float(explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())),
