@@ -1,12 +1,13 @@
-"""Throughput of SoftConstraintTRPO against sb3-contrib TRPO with identical settings.
+"""Throughput of SoftConstraintTRPO and the demo-guided baselines against sb3-contrib TRPO with identical settings.
 
-Runs the two alternately (TRPO, ours, TRPO, ours, ...) so that drifts of the machine's speed hit both
+Runs them alternately (TRPO, ours, baselines, TRPO, ours, ...) so that drifts of the machine's speed hit all
 alike, each for the same number of environment steps in a fresh model, and reports env steps per
-second of each (``learn()``: rollouts and updates together) and their ratio. Speeds are per second of
+second of each (``learn()``: rollouts and updates together) and their ratio to TRPO's. Speeds are per second of
 this process's CPU time (torch on one thread, envs in-process), which other load on the machine
 barely changes; wall-clock speeds are reported beside them.
 
     sb3-softcon throughput --env Hopper-v5 --steps 20480 --rounds 3 --out results/throughput.json
+    sb3-softcon throughput --algos softcon mmd_il pretrain pofd penalty penalty_ann --fvp-sub-sampling 5
 """
 
 import argparse
@@ -24,7 +25,9 @@ from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_softconstraint import Demonstrations, SoftConstraintTRPO
+from sb3_softconstraint import Demonstrations
+from sb3_softconstraint.common.versions import cpu_model
+from sb3_softconstraint.zoo.registration import ALGORITHMS
 
 NETWORKS = {"paper": dict(net_arch=[300, 400], activation_fn=th.nn.Tanh), "sb3": dict(net_arch=[64, 64])}
 
@@ -49,14 +52,15 @@ def policy_demos(env_id: str, n_pairs: int, seed: int) -> Demonstrations:
 
 
 def timed_run(
-    algo: str, env_id: str, steps: int, seed: int, demos: Demonstrations | None, settings: dict
+    algo: str, env_id: str, steps: int, seed: int, demos: Demonstrations | None, settings: dict, fvp_sub_sampling: int = 1
 ) -> tuple[float, float]:
-    """(env steps per CPU second, env steps per wall second) of one ``learn(steps)``."""
+    """(env steps per CPU second, env steps per wall second) of one ``learn(steps)``; ``algo`` is ``trpo`` or a
+    ``--algo`` name of this package."""
     env = VecNormalize(make_vec_env(env_id, n_envs=settings.pop("n_envs"), seed=seed))
     if algo == "trpo":
         model = TRPO("MlpPolicy", env, seed=seed, **settings)
     else:
-        model = SoftConstraintTRPO("MlpPolicy", env, demos=demos, seed=seed, **settings)
+        model = ALGORITHMS[algo]("MlpPolicy", env, demos=demos, seed=seed, fvp_sub_sampling=fvp_sub_sampling, **settings)
     cpu_start, wall_start = time.process_time(), time.perf_counter()
     model.learn(steps)
     cpu, wall = time.process_time() - cpu_start, time.perf_counter() - wall_start
@@ -72,6 +76,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--demos", default=None, help="demo .npz (default: 1,000 pairs of a random policy)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--net", choices=sorted(NETWORKS), default="paper", help="paper: 300/400 tanh; sb3: SB3's 64/64")
+    parser.add_argument(
+        "--algos", nargs="+", default=["softcon"], choices=sorted(ALGORITHMS), help="this package's algorithms to time"
+    )
+    parser.add_argument("--fvp-sub-sampling", type=int, default=1, help="fvp_sub_sampling of this package's algorithms")
     parser.add_argument("--out", default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
@@ -88,38 +96,43 @@ def main(argv: list[str] | None = None) -> None:
         cg_damping=0.1,
         n_critic_updates=20,
         learning_rate=1e-3,
-        policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh),
+        policy_kwargs=NETWORKS[args.net],
     )
-    results: dict[str, list[float]] = {"trpo": [], "softcon": []}
-    wall_results: dict[str, list[float]] = {"trpo": [], "softcon": []}
+    algos = ["trpo", *args.algos]
+    results: dict[str, list[float]] = {algo: [] for algo in algos}
+    wall_results: dict[str, list[float]] = {algo: [] for algo in algos}
     for round_ in range(args.rounds):
-        for algo in ("trpo", "softcon"):
-            fps, wall_fps = timed_run(algo, args.env, args.steps, seed=round_, demos=demos, settings=dict(settings))
+        for algo in algos:
+            fps, wall_fps = timed_run(
+                algo, args.env, args.steps, round_, demos, dict(settings), fvp_sub_sampling=args.fvp_sub_sampling
+            )
             results[algo].append(fps)
             wall_results[algo].append(wall_fps)
-            print(f"round {round_} {algo:8s} {fps:8.1f} env steps per CPU s ({wall_fps:.1f} per wall s)", flush=True)
+            print(f"round {round_} {algo:12s} {fps:8.1f} env steps per CPU s ({wall_fps:.1f} per wall s)", flush=True)
     medians = {algo: float(np.median(values)) for algo, values in results.items()}
-    ratio = medians["softcon"] / medians["trpo"]
-    print(f"median TRPO {medians['trpo']:.1f}, SoftConstraintTRPO {medians['softcon']:.1f} steps/CPU s: ratio {ratio:.3f}")
+    ratios = {algo: medians[algo] / medians["trpo"] for algo in args.algos}
+    for algo, ratio in ratios.items():
+        print(f"median {algo} {medians[algo]:.1f} against TRPO {medians['trpo']:.1f} steps/CPU s: ratio {ratio:.3f}")
     if args.out:
         report = {
             "env": args.env,
             "steps_per_run": args.steps,
             "rounds": args.rounds,
             "settings": {**settings, "policy_kwargs": str(NETWORKS[args.net])},
+            "fvp_sub_sampling": args.fvp_sub_sampling,
             "demo_pairs": len(demos),
             "torch_threads": args.threads,
             "steps_per_cpu_second": results,
             "steps_per_wall_second": wall_results,
             "median_steps_per_cpu_second": medians,
-            "ratio_softcon_over_trpo": ratio,
+            "ratio_over_trpo": ratios,
             "versions": {
                 "python": platform.python_version(),
                 "torch": th.__version__,
                 "stable_baselines3": stable_baselines3.__version__,
                 "sb3_contrib": sb3_contrib.__version__,
             },
-            "machine": platform.processor() or platform.machine(),
+            "machine": cpu_model(),
         }
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
