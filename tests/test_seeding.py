@@ -25,6 +25,7 @@ from sb3_softconstraint import (
     SoftConstraintTRPO,
 )
 from sb3_softconstraint.common import guided
+from sb3_softconstraint.common.fisher import CG_START_SCALE
 
 CLASSES = [SoftConstraintTRPO, MMDImitation, PretrainedTRPO, POfD, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO]
 DEVICES = [
@@ -98,16 +99,16 @@ def pinned_cg(monkeypatch):
     It is SB3's draw, not the package's: SB3 seeds it through ``set_random_seed``, and the package keeps it
     (its steps are then those of sb3-contrib TRPO on the same seed, tests/helpers.py). Here it must not
     see the disturbance, so each solve runs on a forked RNG from a fixed seed, leaving the global state as
-    it was.
+    it was. The start is drawn (from the global generator) before the solve; the pinned solve replaces it.
     """
-    solver = guided.conjugate_gradient_solver
+    solver = guided.batched_conjugate_gradient
 
-    def pinned(*args, **kwargs):
-        with th.random.fork_rng():
-            th.manual_seed(0)
-            return solver(*args, **kwargs)
+    def pinned(fisher_products, rhs, x0, *args, **kwargs):
+        generator = th.Generator(device=x0.device).manual_seed(0)
+        x0 = CG_START_SCALE * th.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+        return solver(fisher_products, rhs, x0, *args, **kwargs)
 
-    monkeypatch.setattr(guided, "conjugate_gradient_solver", pinned)
+    monkeypatch.setattr(guided, "batched_conjugate_gradient", pinned)
 
 
 def learned_state(cls, demos, seed: int, n_disturb: int) -> dict[str, th.Tensor]:
