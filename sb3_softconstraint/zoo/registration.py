@@ -167,4 +167,7 @@ def run_zoo_entry_point(entry_point: Callable[[], Any], add_conf_file: bool = Tr
     if add_conf_file:
         argv = default_conf_file(argv)
     sys.argv = [sys.argv[0], *argv]
+    if getattr(sys, "orig_argv", None) and sys.orig_argv[0] == sys.executable:
+        # rl-zoo3 writes sys.orig_argv into the run's command.txt: "python", not this interpreter's path on this machine
+        sys.orig_argv = ["python", *sys.orig_argv[1:]]
     return entry_point()
