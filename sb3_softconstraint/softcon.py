@@ -9,13 +9,23 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
-from sb3_softconstraint.common.guided import DemoFeatures, DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import (
+    DemoFeatures,
+    DemoGuidedTRPO,
+    DemoSource,
+    LinearisedProblem,
+    StepProposal,
+    fixed_demo_subset,
+)
+from sb3_softconstraint.common.mmd import mean_kernel
 from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.trust_region import line_search_accepts, trust_region_step
 
 SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraintTRPO")
 
-TOLERANCE_SCALES = ("initial", "absolute")
+TOLERANCE_SCALES = ("initial", "absolute", "demos")
+#: what a batch without any reward does: the recovery step, no step, or the linearised problem's step with g = 0
+NO_REWARD_STEPS = ("recovery", "none", "constrained")
 
 
 @document_parameters
@@ -33,8 +43,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     (c <= 0), as CPO does; the tolerance is annealed, d_{k+1} = d_k (1 + epsilon) (eq. 4).
 
     A batch that carries no reward at all (common on sparse tasks) says nothing about the return; its
-    reward gradient is set to zero and the step is the recovery step (case ``"no_reward"``): with nothing
-    to gain, the demonstrations decide where the agent explores.
+    reward gradient is set to zero and, by default, the step is the recovery step (case ``"no_reward"``): with
+    nothing to gain, the demonstrations decide where the agent explores (see ``no_reward_step``).
 
     The per-step cost is 2 f(s, a), f the MMD witness function of the batch against the demos, whose
     policy gradient is the gradient of MMD^2; it has its own critic (refit on each batch before its
@@ -47,10 +57,32 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         warm-started policy) cannot give d_0 <= 0; with ``"absolute"`` the raw MMD^2 value of the paper's
         eq. final_objective (the paper uses 1e-3 on its own, unreported, MMD scale)
     :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
-    :param tolerance_scale: ``"initial"`` or ``"absolute"``, how ``tolerance`` is read (see above).
+    :param tolerance_scale: ``"initial"``, ``"absolute"`` or ``"demos"``, how ``tolerance`` is read (see above).
         Relative is the default because MMD^2 values depend on the task, the features and the bandwidth:
         on Hopper a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory
-        demo, above the paper's 1e-3, while a random policy scores ~0.14
+        demo, above the paper's 1e-3, while a random policy scores ~0.14. ``"initial"`` varies with the seed
+        (HalfCheetah-v5 200k pilot: 1.13, 0.33, 0.16). ``"demos"``: a fraction of the MMD^2 that a batch distributed
+        exactly like the demos but out of the kernel's reach would score, 2 mean_{i != j} k(y_i, y_j) over the
+        standardised demo features (at most 1,000, a fixed subset of larger demos; the diagonal included for the
+        biased estimator), computed at the first update: no first batch enters it, so with ``bandwidth="demos"``
+        (or a given sigma) d_0 is the same for every seed. With the demos' median bandwidth the typical pair sits
+        at distance sigma, so the reference stays near 2 exp(-1/2) ~ 1.2 on any task: measured 1.24 on the shipped
+        Hopper-v5 demo and 1.30 on HalfCheetah-v5's, against an untrained policy's first batch (zoo settings,
+        seeds 0-2) of 0.41, 0.42, 0.41 (Hopper) and 0.74, 0.73, 0.60 (HalfCheetah) under the default bandwidth;
+        so ``tolerance=0.1`` gives d_0 ~ 0.12-0.13, 3x today's default on Hopper and 2x on HalfCheetah, and
+        today's d_0 corresponds to ``tolerance`` ~ 0.033 (Hopper) and ~ 0.05 (HalfCheetah). The MMD^2 between
+        two halves of the demos is no scale: random halves score ~0 (noise), a one-trajectory demo's first and
+        second halves 0.16 on Hopper and 4e-4 on HalfCheetah
+    :param no_reward_step: the step of a batch without any reward (case ``"no_reward"``, g = 0).
+        ``"recovery"`` (default): the recovery step, natural-gradient descent on MMD^2 to the edge of the trust
+        region, whether the constraint is violated or not. ``"none"``: keep theta_k (the line search is not run,
+        ``train/is_line_search_success`` is not logged). ``"constrained"``: the linearised problem with g = 0,
+        through the same closed form (:func:`~sb3_softconstraint.common.trust_region.trust_region_step` at q = r
+        = 0): with c <= 0 the step x = 0 is optimal and theta_k is kept; with 0 < c <= sqrt(2 delta s) the
+        smallest-KL step onto the linearised constraint, x = -(c / s) H^-1 b (b.x = -c, KL c^2 / (2 s)), taken
+        with the line search of a constrained step; with c > sqrt(2 delta s) no point of the trust region
+        satisfies it, and the step is the recovery step; with b ~ 0 (s round-off) no step can change MMD^2 and
+        theta_k is kept
     """
 
     def __init__(
@@ -62,6 +94,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         tolerance: float = 0.1,
         tolerance_growth: float = 1e-3,
         tolerance_scale: str = "initial",
+        no_reward_step: str = "recovery",
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -78,7 +111,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
         fvp_sub_sampling: int = 1,
-        bandwidth: float | Sequence[float] | None = None,
+        bandwidth: float | Sequence[float] | str | None = None,
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
         mmd_max_batch_samples: int | None = None,
@@ -98,6 +131,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     ):
         if tolerance_scale not in TOLERANCE_SCALES:
             raise ValueError(f"tolerance_scale must be one of {TOLERANCE_SCALES}, got {tolerance_scale!r}")
+        if no_reward_step not in NO_REWARD_STEPS:
+            raise ValueError(f"no_reward_step must be one of {NO_REWARD_STEPS}, got {no_reward_step!r}")
         if not tolerance >= 0:
             raise ValueError(f"tolerance must be >= 0, got {tolerance}")
         if not tolerance_growth >= 0:
@@ -106,6 +141,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         self.tolerance = tolerance
         self.tolerance_growth = tolerance_growth
         self.tolerance_scale = tolerance_scale
+        self.no_reward_step = no_reward_step
         # d_k, set at the first update and annealed after each one; not a constructor argument, so that
         # loading with the constructor's hyperparameters (rl-zoo3 ``-i``) continues from it.
         self.current_tolerance_: float | None = None
@@ -157,8 +193,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         info = {"tolerance": self.current_tolerance_, "constraint_violation": violation}
 
         if not problem.has_reward:
-            # Nothing to gain on the return: the demonstrations decide where the agent explores.
-            proposal = self._recovery_proposal(problem, case="no_reward")
+            proposal = self._no_reward_proposal(problem, violation)
             proposal.info.update(info)
             return proposal
 
@@ -183,6 +218,30 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         direction = step.alpha * problem.v + step.beta * problem.w
         return StepProposal(direction, accept, step.case, info)
 
+    def _no_reward_proposal(self, problem: LinearisedProblem, violation: float) -> StepProposal:
+        """The step of a batch without any reward (g = 0), by ``no_reward_step``; its case is ``"no_reward"``."""
+        if self.no_reward_step == "recovery":
+            # Nothing to gain on the return: the demonstrations decide where the agent explores.
+            return self._recovery_proposal(problem, case="no_reward")
+        if self.no_reward_step == "none":
+            return StepProposal(None, _no_point, "no_reward")
+        # "constrained": the linearised problem with g = 0 (q = r = 0), solved by the same closed form. With c <= 0
+        # x = 0 satisfies it; with 0 < c <= sqrt(2 delta s) the minimal-KL point of b.x = -c, x = -(c / s) w; with
+        # c > sqrt(2 delta s) no point of the trust region satisfies it: the recovery step. b ~ 0: x = 0.
+        delta = self.target_kl
+        step = trust_region_step(0.0, 0.0, problem.s, violation, delta, s_ref=problem.s_ref)
+        info = {"lagrange_lambda": step.lam, "lagrange_nu": step.nu, "s": problem.s}
+        if step.case == "recovery":
+            proposal = self._recovery_proposal(problem, case="no_reward")
+        elif step.beta == 0.0:
+            # No step needed (or none can change the constraint): keep theta_k rather than search along x = 0.
+            proposal = StepProposal(None, _no_point, "no_reward")
+        else:
+            accept = partial(line_search_accepts, step.case, c=violation, delta=delta)
+            proposal = StepProposal(step.beta * problem.w, accept, "no_reward")
+        proposal.info.update(info)
+        return proposal
+
     def _mmd2_noise_floor(self) -> float:
         """K (1/n + 1/m): K Gaussian kernels, n batch and m demo pairs entering MMD^2 (after the caps).
 
@@ -200,16 +259,45 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         n_kernels = len(self.kernel_bandwidth_) if self.kernel_bandwidth_ else 1
         return n_kernels * (1.0 / n_batch + 1.0 / n_demo)
 
-    def _tolerance_unit(self, first_mmd2: float) -> float:
-        """What ``tolerance`` multiplies into d_0: 1 (``"absolute"``) or the first batch's MMD^2 (``"initial"``).
+    def _demo_disjoint_mmd2(self) -> float:
+        """MMD^2 of the demos against a copy of them moved out of the kernel's reach: 2 mean_{i != j} k(y_i, y_j)
+        over a fixed subset of the standardised demo features (with the biased estimator the diagonal counts too).
 
-        The first MMD^2 is floored at the estimator's noise level (:meth:`_mmd2_noise_floor`), with a warning: a
+        It depends on the demos and the kernel only; with ``bandwidth="demos"`` or a given sigma it is the same for
+        every seed.
+        """
+        demo_x = self._demo_features(self._resolve_demos())
+        mean, std = self._standardiser(demo_x)
+        demo_x = fixed_demo_subset((demo_x - mean) / std)
+        self_similarity = mean_kernel(demo_x, self.kernel_bandwidth_)
+        if self.mmd_estimator == "biased":
+            m, n_kernels = len(demo_x), len(self.kernel_bandwidth_)
+            self_similarity = (n_kernels + (m - 1) * self_similarity) / m
+        return 2.0 * self_similarity
+
+    def _tolerance_unit(self, first_mmd2: float) -> float:
+        """What ``tolerance`` multiplies into d_0: 1 (``"absolute"``), the first batch's MMD^2 (``"initial"``) or the
+        MMD^2 of the demos against a disjoint copy of them (``"demos"``, :meth:`_demo_disjoint_mmd2`).
+
+        Either is floored at the estimator's noise level (:meth:`_mmd2_noise_floor`), with a warning: a
         behaviour-cloned or warm-started policy can start at an unbiased MMD^2 <= 0, and d_0 <= 0 would stay
         <= 0 for ever (d_k = d_0 (1 + epsilon)^k), a constraint no batch can meet.
         """
-        if self.tolerance_scale != "initial":
+        if self.tolerance_scale == "absolute":
             return 1.0
         floor = self._mmd2_noise_floor()
+        if self.tolerance_scale == "demos":
+            # Floored alike: only a sigma far below the demos' spacing brings it near 0.
+            reference = self._demo_disjoint_mmd2()
+            if not reference >= floor:
+                warnings.warn(
+                    f"{type(self).__name__}: the demos' reference MMD^2 ({reference:.3g}) is below the estimator's "
+                    f"noise level K (1/n + 1/m) = {floor:.3g} (a bandwidth far below the demos' spacing?); "
+                    f"tolerance_scale='demos' reads tolerance={self.tolerance} against that noise level.",
+                    stacklevel=2,
+                )
+                return floor
+            return reference
         if not first_mmd2 >= floor:
             warnings.warn(
                 f"{type(self).__name__}: the first batch's MMD^2 ({first_mmd2:.3g}) is below the estimator's noise "
@@ -243,3 +331,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+
+def _no_point(reward_gain: float, cost_change: float, kl: float) -> bool:
+    """The acceptance rule of a proposal without a step (never consulted: the line search is not run)."""
+    return False

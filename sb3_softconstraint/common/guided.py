@@ -54,10 +54,24 @@ def _check_unit_interval(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be in (0, 1], got {value!r}")
 
 
-def checked_bandwidth(bandwidth: Any) -> float | list[float] | None:
-    """``bandwidth`` as the update reads it (None, a float or a list of floats), or a ValueError naming the fix."""
-    if bandwidth is None:
-        return None
+#: ``bandwidth`` values that name a rule instead of a sigma: None (the median heuristic on the first update's pooled
+#: features) and ``"demos"`` (the median heuristic on the demo features alone)
+BANDWIDTH_RULES = (None, "demos")
+#: at most this many demo pairs, drawn once with a fixed seed, enter the statistics computed from the demos alone
+#: (``bandwidth="demos"``, SoftConstraintTRPO's ``tolerance_scale="demos"``), so that they depend on the demos only
+DEMO_REFERENCE_SAMPLES = 1000
+DEMO_REFERENCE_SEED = 0
+
+
+def checked_bandwidth(bandwidth: Any) -> float | list[float] | str | None:
+    """``bandwidth`` as the update reads it (None, "demos", a float or a list of floats), or a ValueError naming the fix."""
+    if bandwidth is None or (isinstance(bandwidth, str) and bandwidth in BANDWIDTH_RULES):
+        return bandwidth
+    if isinstance(bandwidth, str):
+        raise ValueError(
+            f"bandwidth must be None (median heuristic on the first batch and the demos), 'demos' (median heuristic on "
+            f"the demos alone), a positive finite float or a list of them, got the string {bandwidth!r}"
+        )
     values = bandwidth if isinstance(bandwidth, Sequence) and not isinstance(bandwidth, str) else [bandwidth]
     if isinstance(bandwidth, np.ndarray):
         values = bandwidth.reshape(-1).tolist()
@@ -141,13 +155,25 @@ class StepProposal:
     """A step x (flat, over the actor parameters) and the rule the line search accepts a point with.
 
     ``accept(reward_gain, cost_change, kl)`` sees the surrogate changes at a trial point.
-    ``info`` holds diagnostics logged under ``train/``.
+    ``info`` holds diagnostics logged under ``train/``. ``direction=None``: no step, theta_k is kept and the line
+    search is not run. ``recovery``: the step is the recovery step (logged as ``train/recovery``).
     """
 
-    direction: th.Tensor
+    direction: th.Tensor | None
     accept: Callable[[float, float, float], bool]
     case: str
     info: dict[str, float] = field(default_factory=dict)
+    recovery: bool = False
+
+
+def fixed_demo_subset(features: th.Tensor, cap: int = DEMO_REFERENCE_SAMPLES) -> th.Tensor:
+    """At most ``cap`` rows of ``features``, all of them in order under the cap, else drawn with a fixed seed: the
+    same rows for every model seed, so that a statistic of them depends on the demos alone."""
+    if len(features) <= cap:
+        return features
+    generator = th.Generator().manual_seed(DEMO_REFERENCE_SEED)
+    index = th.randperm(len(features), generator=generator)[:cap]
+    return features[index.to(features.device)]
 
 
 def _prefer_fused_adam(optimizer: th.optim.Optimizer) -> None:
@@ -206,7 +232,7 @@ class DemoGuidedTRPO(TRPO):
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
         fvp_sub_sampling: int = 1,
-        bandwidth: float | Sequence[float] | None = None,
+        bandwidth: float | Sequence[float] | str | None = None,
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
         mmd_max_batch_samples: int | None = None,
@@ -538,6 +564,9 @@ class DemoGuidedTRPO(TRPO):
         if self.kernel_bandwidth_ is None:
             if self.bandwidth is None:
                 self.kernel_bandwidth_ = [median_bandwidth(agent_sub, demo_sub, generator=self._torch_rng)]
+            elif self.bandwidth == "demos":
+                # The demos alone (a fixed set, a fixed subset of it if large): the same sigma for every seed.
+                self.kernel_bandwidth_ = [median_bandwidth(fixed_demo_subset(demo_x))]
             elif isinstance(self.bandwidth, int | float):
                 self.kernel_bandwidth_ = [float(self.bandwidth)]
             else:
@@ -751,7 +780,7 @@ class DemoGuidedTRPO(TRPO):
 
         # KL <= delta and a predicted MMD^2 decrease; the reward is not looked at (line_search_accepts).
         decreases_mmd = partial(line_search_accepts, "recovery", c=0.0, delta=delta)
-        return StepProposal(beta * problem.w, decreases_mmd, case, {"s": s})
+        return StepProposal(beta * problem.w, decreases_mmd, case, {"s": s}, recovery=True)
 
     def _trpo_proposal(
         self, problem: LinearisedProblem, gradient: th.Tensor, gain: Callable[[float, float], float], case: str = "trpo"
@@ -781,18 +810,20 @@ class DemoGuidedTRPO(TRPO):
         self._fit_critics()
         problem = self._linearise()
         proposal = self._choose_step(problem, mmd2_now)
-        accepted, shrinks, kl = self._line_search(problem, proposal)
+        searched = proposal.direction is not None
+        accepted, shrinks, kl = self._line_search(problem, proposal) if searched else (False, 0, 0.0)
         self._after_update()
         self._n_updates += 1
 
         buffer = self.rollout_buffer
         self.logger.record("train/step_case", proposal.case, exclude="tensorboard")
-        self.logger.record("train/recovery", float(proposal.case in ("recovery", "no_reward")))
+        self.logger.record("train/recovery", float(proposal.recovery))
         self.logger.record("train/batch_has_reward", float(problem.has_reward))
         for key, value in proposal.info.items():
             self.logger.record(f"train/{key}", value)
-        self.logger.record("train/is_line_search_success", float(accepted))
-        self.logger.record("train/line_search_shrinks", shrinks)
+        if searched:
+            self.logger.record("train/is_line_search_success", float(accepted))
+            self.logger.record("train/line_search_shrinks", shrinks)
         self.logger.record("train/kl_divergence_loss", kl)
         self.logger.record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
         if hasattr(self.policy, "log_std"):

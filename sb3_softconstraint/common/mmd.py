@@ -22,7 +22,7 @@ from torch import Tensor
 
 BandwidthType = float | Sequence[float] | Tensor
 
-__all__ = ["BandwidthType", "median_bandwidth", "mmd2", "witness"]
+__all__ = ["BandwidthType", "mean_kernel", "median_bandwidth", "mmd2", "witness"]
 
 
 def _as_bandwidths(bandwidth: BandwidthType) -> tuple[float, ...]:
@@ -255,19 +255,20 @@ def _kernel_block_sum(a: Tensor, b: Tensor, bandwidth: BandwidthType, chunk_size
 
 def median_bandwidth(
     x: Tensor,
-    y: Tensor,
+    y: Tensor | None = None,
     max_samples: int = 1000,
     generator: torch.Generator | None = None,
 ) -> float:
     """
     Median heuristic for the Gaussian kernel bandwidth.
 
-    Returns the median of the Euclidean distances between distinct pairs of points of the pooled sample ``[x; y]``.
+    Returns the median of the Euclidean distances between distinct pairs of points of the pooled sample ``[x; y]``
+    (of ``x`` alone when ``y`` is None).
     When the pool has more than ``max_samples`` points, a uniform random subset of ``max_samples`` of them is used,
     so the cost is at most O(max_samples^2 * d).
 
     :param x: first sample, shape (n, d)
-    :param y: second sample, shape (m, d)
+    :param y: second sample, shape (m, d), or None
     :param max_samples: maximum number of pooled points used (at least 2)
     :param generator: random generator for the subsampling (for reproducibility)
     :return: the bandwidth, a positive float. If the median distance is 0 (e.g. many repeated points), the mean of
@@ -275,8 +276,13 @@ def median_bandwidth(
     """
     if max_samples < 2:
         raise ValueError(f"max_samples must be at least 2, got {max_samples}")
-    x, y = _check_pair(x, y)
-    pool = torch.cat([x.detach(), y.detach()]).to(torch.float64)
+    if y is None:
+        pool = _check_sample(x, "x").detach().to(torch.float64)
+    else:
+        x, y = _check_pair(x, y)
+        pool = torch.cat([x.detach(), y.detach()]).to(torch.float64)
+    if pool.shape[0] < 2:
+        raise ValueError(f"the median heuristic needs at least 2 points, got {pool.shape[0]}")
     if pool.shape[0] > max_samples:
         device = generator.device if generator is not None else pool.device
         index = torch.randperm(pool.shape[0], generator=generator, device=device)[:max_samples]
@@ -343,6 +349,29 @@ def mmd2(
         term_xx = k_xx / n**2
         term_yy = k_yy / m**2
     return term_xx + term_yy - 2.0 * k_xy / (n * m)
+
+
+def mean_kernel(x: Tensor, bandwidth: BandwidthType, chunk_size: int = 4096) -> float:
+    """
+    Mean kernel value over the distinct pairs of ``x``: ``sum_{i != j} k(x_i, x_j) / (n (n - 1))``.
+
+    This is the self-similarity term of the unbiased MMD^2 estimator; for a sequence of bandwidths the kernel is the
+    sum of the Gaussian kernels, so the value lies in [0, number of bandwidths]. Computed block by block, like
+    :func:`mmd2`.
+
+    :param x: the sample, shape (n, d), n >= 2
+    :param bandwidth: kernel width sigma, or a sequence of widths
+    :param chunk_size: kernel blocks have at most ``chunk_size x chunk_size`` entries
+    :return: the mean, a float
+    """
+    x = _check_sample(x, "x").detach()
+    sigmas = _as_bandwidths(bandwidth)
+    n = x.shape[0]
+    if n < 2:
+        raise ValueError(f"the mean kernel value over distinct pairs needs at least 2 samples, got {n}")
+    total = _kernel_block_sum(x, x, sigmas, _check_chunk_size(chunk_size))
+    # the diagonal terms are exactly k(u, u) = 1 per bandwidth in the block sums
+    return float((total - n * len(sigmas)) / (n * (n - 1)))
 
 
 def witness(
