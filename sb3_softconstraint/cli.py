@@ -18,7 +18,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "enjoy": ("sb3_softconstraint.zoo.enjoy", "rl-zoo3's enjoy, printing the tasks' dense returns"),
     "record-video": ("sb3_softconstraint.zoo.record_video", "rl-zoo3's record_video (headless: MUJOCO_GL=egl)"),
     "plots": ("sb3_softconstraint.zoo.plots", "rl-zoo3's plot scripts, saving figures to files"),
-    "benchmark": ("sb3_softconstraint.tools.benchmark", "the paper's Table 1 and ablations: run, worker, status, report, tables"),
+    "benchmark": (
+        "sb3_softconstraint.tools.benchmark",
+        "the paper's Table 1 and ablations: run, worker, status, report, tables",
+    ),
     "experts": ("sb3_softconstraint.tools.experts", "train PPO demonstrators and record demonstrations"),
     "calibrate": ("sb3_softconstraint.tools.calibrate", "random and PPO returns under the sparse thresholds"),
     "throughput": ("sb3_softconstraint.tools.throughput", "env steps per second against sb3-contrib's TRPO"),

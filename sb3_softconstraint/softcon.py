@@ -200,9 +200,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         # v = H^-1 g and w = H^-1 b, sharing each Fisher product.
         problem.solve_v_and_w()
         # Round-off of q and s is judged against their Cauchy-Schwarz bounds |g||v|, |b||w|: scale-free.
-        step = trust_region_step(
-            problem.q, problem.r, problem.s, violation, delta, q_ref=problem.q_ref, s_ref=problem.s_ref
-        )
+        step = trust_region_step(problem.q, problem.r, problem.s, violation, delta, q_ref=problem.q_ref, s_ref=problem.s_ref)
         info.update(lagrange_lambda=step.lam, lagrange_nu=step.nu, q=problem.q, r=problem.r, s=problem.s)
         if step.case == "recovery":
             # No point of the trust region satisfies the linearised constraint (paper eq. recovery).

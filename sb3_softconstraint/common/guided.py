@@ -720,9 +720,7 @@ class DemoGuidedTRPO(TRPO):
 
         return LinearisedProblem(actor_params, g.detach(), b.detach(), solve, fisher_product, evaluate, has_reward)
 
-    def _fisher_products(
-        self, obs: th.Tensor, old_distribution: Distribution, kl: th.Tensor
-    ) -> MlpFisher | AutogradFisher:
+    def _fisher_products(self, obs: th.Tensor, old_distribution: Distribution, kl: th.Tensor) -> MlpFisher | AutogradFisher:
         """The damped Fisher products at theta_k, on every ``fvp_sub_sampling``-th pair of ``obs``, for a block of
         vectors at once: the Gauss-Newton form for SB3's MLP actors, sb3-contrib's product for the others.
 
