@@ -17,7 +17,8 @@ The demonstrator policies are in the checkout and the sdist, not in the wheel: t
 from __future__ import annotations
 
 import json
-from pathlib import Path
+import re
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import gymnasium as gym
@@ -121,11 +122,28 @@ def test_contents_check_catches_a_changed_array(tmp_path: Path) -> None:
         _check_contents(tmp_path / "changed.npz", entry, gym.make(env_id))
 
 
+#: a Windows absolute path: a drive letter, a colon and a separator
+WINDOWS_PATH = re.compile(r"^[A-Za-z]:[\\/]")
+
+
+def _is_absolute_path(word: str) -> bool:
+    """A POSIX path below the root (a lone "/" is prose) or a Windows path with a drive."""
+    return (word.startswith("/") and len(PurePosixPath(word).parts) > 1) or bool(WINDOWS_PATH.match(word))
+
+
+def _strings(value: Any) -> list[str]:
+    if isinstance(value, str):
+        return [value]
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else []
+    return [text for item in items for text in _strings(item)]
+
+
 def test_manifests_hold_no_machine_paths() -> None:
+    """No absolute path, POSIX or Windows, in any value or any word of a recorded command."""
     for env_id in DEMO_RETURNS:
-        text = (_folder(env_id) / "manifest.json").read_text()
-        for prefix in ("/work/", "/root/", "/tmp/", "/home/", "/Users/", "C:\\\\"):
-            assert prefix not in text, (env_id, prefix)
+        words = [word for text in _strings(manifest(env_id)) for word in text.split()]
+        absolute = [word for word in words if _is_absolute_path(word)]
+        assert not absolute, (env_id, absolute)
 
 
 @pytest.mark.parametrize("env_id", DEMO_RETURNS)
