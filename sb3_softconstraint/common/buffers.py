@@ -136,11 +136,7 @@ class CostRolloutBuffer(RolloutBuffer):
     ) -> None:
         """Monte-Carlo cost-to-go (GAE with lambda = 1), bootstrapped with ``last_cost_values`` at the rollout end and,
         given ``truncation_values`` (V_c of :attr:`terminal_observations`), at the time-limit truncations."""
-        self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
-        costs = self._bootstrapped_costs(truncation_values)
-        advantages = discounted_gae(
-            costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, 1.0
-        )
+        advantages = self._cost_gae(cost_values, last_cost_values, dones, truncation_values, gae_lambda=1.0)
         self.cost_returns = advantages + self.cost_values
 
     def compute_cost_advantages(
@@ -152,10 +148,21 @@ class CostRolloutBuffer(RolloutBuffer):
     ) -> None:
         """GAE(cost_gae_lambda) cost advantages from (refitted) cost-critic values, bootstrapped as
         :meth:`compute_cost_returns`."""
+        self.cost_advantages = self._cost_gae(cost_values, last_cost_values, dones, truncation_values, self.cost_gae_lambda)
+
+    def _cost_gae(
+        self,
+        cost_values: np.ndarray,
+        last_cost_values: np.ndarray,
+        dones: np.ndarray,
+        truncation_values: np.ndarray | None,
+        gae_lambda: float,
+    ) -> np.ndarray:
+        """GAE(gae_lambda) of the (bootstrapped) costs against ``cost_values``, which it keeps as :attr:`cost_values`."""
         self.cost_values = cost_values.reshape(self.buffer_size, self.n_envs).astype(np.float32)
         costs = self._bootstrapped_costs(truncation_values)
-        self.cost_advantages = discounted_gae(
-            costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, self.cost_gae_lambda
+        return discounted_gae(
+            costs, self.cost_values, self.episode_starts, last_cost_values, dones, self.cost_gamma, gae_lambda
         )
 
     #: generator of the sample order of :meth:`get`; the demo-guided models set theirs, seeded from the

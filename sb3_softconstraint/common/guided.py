@@ -357,7 +357,7 @@ class DemoGuidedTRPO(TRPO):
                 "demonstrations, MMD features and the cost critic are flat. Flatten the observation "
                 "(gymnasium.wrappers.FlattenObservation) and record the demos on the flattened env"
             )
-        if getattr(self, "demo_features", None) is None and is_image_space(self.observation_space, check_channels=False):
+        if self.demo_features is None and is_image_space(self.observation_space, check_channels=False):
             raise ValueError(
                 f"{name} got image observations {self.observation_space}: raw pixels are meaningless as MMD / "
                 "discriminator features. Pass demo_features=f, a callable (obs, acts) -> features of shape (n, d) "
@@ -664,7 +664,7 @@ class DemoGuidedTRPO(TRPO):
 
     # ------------------------------------------------------------------ linearisation and line search
     def _linearise(self) -> LinearisedProblem:
-        """g, b, v = H^-1 g, w = H^-1 b at theta_k, with sb3-contrib's gradient, Fisher product and CG helpers."""
+        """g and b at theta_k, with the Fisher products and the batched CG that give v = H^-1 g and w = H^-1 b."""
         data = next(self.rollout_buffer.get(batch_size=None))
         if self.sub_sampling_factor > 1:
             data = type(data)(*(tensor[:: self.sub_sampling_factor] for tensor in data))
