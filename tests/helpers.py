@@ -5,11 +5,28 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 from sb3_contrib import TRPO
 from stable_baselines3.common.logger import configure
 
-from sb3_softconstraint import Demonstrations
+from sb3_softconstraint import (
+    AnnealedMMDPenaltyTRPO,
+    Demonstrations,
+    MMDImitation,
+    MMDPenaltyTRPO,
+    POfD,
+    PretrainedTRPO,
+    SoftConstraintTRPO,
+)
+
+#: every demo-guided class of the package
+GUIDED_CLASSES = [SoftConstraintTRPO, MMDImitation, PretrainedTRPO, POfD, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO]
+#: the devices of the model-level device tests: the CPU always, CUDA where present
+DEVICES = [
+    "cpu",
+    pytest.param("cuda", marks=pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device")),
+]
 
 TINY = dict(n_steps=128, batch_size=64, n_critic_updates=2, cg_max_steps=5, policy_kwargs=dict(net_arch=[16, 16]))
 

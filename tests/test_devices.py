@@ -12,23 +12,10 @@ from pathlib import Path
 
 import pytest
 import torch as th
-from helpers import TINY, actor_vector
+from helpers import DEVICES, GUIDED_CLASSES, TINY, actor_vector
 
 import sb3_softconstraint
-from sb3_softconstraint import (
-    AnnealedMMDPenaltyTRPO,
-    MMDImitation,
-    MMDPenaltyTRPO,
-    POfD,
-    PretrainedTRPO,
-    SoftConstraintTRPO,
-)
 
-CLASSES = [SoftConstraintTRPO, MMDImitation, PretrainedTRPO, POfD, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO]
-DEVICES = [
-    "cpu",
-    pytest.param("cuda", marks=pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device")),
-]
 PACKAGE_DIR = str(Path(sb3_softconstraint.__file__).resolve().parent)
 
 
@@ -52,7 +39,7 @@ def tiny_model(cls, demos, device: str, seed: int = 0):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
 def test_learn_on_device(cls, device, pendulum_demos):
     model = tiny_model(cls, pendulum_demos, device)
     assert model.device.type == device
@@ -85,7 +72,7 @@ FACTORIES = (
 )
 
 
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
 def test_no_tensor_without_device(cls, pendulum_demos, monkeypatch):
     """No tensor is created in package code without an explicit ``device=`` (or off the model's device).
 

@@ -8,7 +8,7 @@ relative, the one with the critic loop as it was (kept below as the reference), 
 import numpy as np
 import pytest
 import torch as th
-from helpers import TINY, collect_one_batch
+from helpers import GUIDED_CLASSES, TINY, collect_one_batch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -16,11 +16,6 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch.nn import functional as F
 
 from sb3_softconstraint import (
-    AnnealedMMDPenaltyTRPO,
-    MMDImitation,
-    MMDPenaltyTRPO,
-    POfD,
-    PretrainedTRPO,
     SoftConstraintTRPO,
 )
 from sb3_softconstraint.common.rollouts import has_lean_forward
@@ -169,15 +164,12 @@ def reference_fit_critics(self) -> None:
         )
 
 
-ALGORITHMS = [SoftConstraintTRPO, MMDImitation, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO, POfD, PretrainedTRPO]
-
-
 def all_parameters(model) -> dict[str, th.Tensor]:
     modules = {"policy": model.policy, **({"cost_critic": model.cost_critic} if model.uses_mmd else {})}
     return {f"{key}.{name}": p.detach().clone() for key, module in modules.items() for name, p in module.named_parameters()}
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS, ids=lambda algo: algo.__name__)
+@pytest.mark.parametrize("algo", GUIDED_CLASSES, ids=lambda algo: algo.__name__)
 def test_update_equals_the_reference_critic_loop(algo, pendulum_demos, monkeypatch):
     settings = {**TINY, "n_steps": 256, "n_critic_updates": 3, "batch_size": 48}  # a last, shorter minibatch
     models = []

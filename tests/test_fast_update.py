@@ -5,7 +5,7 @@ import copy
 
 import pytest
 import torch as th
-from helpers import TINY, collect_one_batch, controller_demos
+from helpers import GUIDED_CLASSES, TINY, collect_one_batch, controller_demos
 from sb3_contrib import TRPO
 from sb3_contrib.common.utils import conjugate_gradient_solver
 from stable_baselines3.common.distributions import kl_divergence
@@ -127,10 +127,7 @@ def present_linearisation_solve(model: DemoGuidedTRPO):
     return solve
 
 
-ALGORITHMS = [SoftConstraintTRPO, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO, MMDImitation, POfD, PretrainedTRPO]
-
-
-@pytest.mark.parametrize("cls", ALGORITHMS, ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
 @pytest.mark.parametrize("space", sorted(ENVS))
 def test_one_update_equals_the_present_solver_path(cls, space):
     """Same batch, same seed: the actor after the step equals that of sb3-contrib's HVP + CG run per vector."""

@@ -12,14 +12,12 @@ import itertools
 import numpy as np
 import pytest
 import torch as th
-from helpers import TINY, controller_demos
+from helpers import DEVICES, GUIDED_CLASSES, TINY, controller_demos
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 
 from sb3_softconstraint import (
-    AnnealedMMDPenaltyTRPO,
     MMDImitation,
-    MMDPenaltyTRPO,
     POfD,
     PretrainedTRPO,
     SoftConstraintTRPO,
@@ -27,11 +25,6 @@ from sb3_softconstraint import (
 from sb3_softconstraint.common import guided
 from sb3_softconstraint.common.fisher import CG_START_SCALE
 
-CLASSES = [SoftConstraintTRPO, MMDImitation, PretrainedTRPO, POfD, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO]
-DEVICES = [
-    "cpu",
-    pytest.param("cuda", marks=pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device")),
-]
 #: more demo pairs than the demo cap, more batch pairs (TINY's 128) than the batch cap, and a pooled
 #: sample (1100 + 64) above the median heuristic's 1000 points: every subsampling path draws
 N_DEMOS, DEMO_CAP, BATCH_CAP = 1200, 1100, 64
@@ -124,7 +117,7 @@ def learned_state(cls, demos, seed: int, n_disturb: int) -> dict[str, th.Tensor]
     return state
 
 
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
 def test_same_seed_same_parameters_whatever_the_global_rng(cls, many_demos, pinned_cg):
     """Two runs of one seed, the global RNGs disturbed differently outside the rollouts: identical models.
 
