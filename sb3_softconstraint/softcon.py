@@ -68,7 +68,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         (or a given sigma) d_0 is the same for every seed. With the demos' median bandwidth the typical pair sits
         at distance sigma, so the reference stays near 2 exp(-1/2) ~ 1.2 on any task: measured 1.24 on the shipped
         Hopper-v5 demo and 1.30 on HalfCheetah-v5's, against an untrained policy's first batch (zoo settings,
-        seeds 0-2) of 0.41, 0.42, 0.41 (Hopper) and 0.74, 0.73, 0.60 (HalfCheetah) under the default bandwidth;
+        seeds 0-2) of 0.41, 0.42, 0.41 (Hopper) and 0.74, 0.73, 0.60 (HalfCheetah) under the default bandwidth
+        (``results/demo_references/measure.py``);
         so ``tolerance=0.1`` gives d_0 ~ 0.12-0.13, 3x today's default on Hopper and 2x on HalfCheetah, and
         today's d_0 corresponds to ``tolerance`` ~ 0.033 (Hopper) and ~ 0.05 (HalfCheetah). The MMD^2 between
         two halves of the demos is no scale: random halves score ~0 (noise), a one-trajectory demo's first and
