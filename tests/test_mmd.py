@@ -313,7 +313,8 @@ def test_memory_is_bounded() -> None:
     chunk_size): forward, backward with respect to x and the witness raise the peak RSS by less than 150 MiB.
 
     A non-chunked implementation holds the 16,000 x 100,000 kernel matrix (6.1 GiB in float32); a chunk of 8192
-    already breaks the bound (+311 MiB measured). About 50 s on one core (the 100,000^2 / 2 demo self-sum dominates).
+    already breaks the bound (one 8192^2 float32 buffer is 256 MiB). About 50 s on one core (the 100,000^2 / 2 demo
+    self-sum dominates).
     """
     n, m, d, bound = documented_memory_bound()
     chunk = inspect.signature(mmd2).parameters["chunk_size"].default

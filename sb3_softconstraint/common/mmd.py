@@ -318,10 +318,9 @@ def mmd2(
     shifted copies of the samples and float64 accumulators; the kernel matrix is never stored, neither forward nor
     backward. Bound: for n = 16,000 and m = 100,000 points, d = 20, float32, one bandwidth and the default
     chunk_size = 4096, the forward pass, the backward pass with respect to ``x`` and :func:`witness` at the n points
-    together raise the process's peak memory by less than 150 MiB (measured on Linux: +119 MiB with one torch
-    thread, +102 MiB with two; a 16,000 x 100,000 float32 kernel matrix alone would take 6.1 GiB). Each chunk_size^2
-    buffer is 64 MiB at the default, so three bandwidths add up to 128 MiB (measured: +226 MiB) and
-    ``chunk_size=8192`` quadruples it (measured: +311 MiB).
+    together raise the process's peak memory by less than 150 MiB (``tests/test_mmd.py::test_memory_is_bounded``;
+    a 16,000 x 100,000 float32 kernel matrix alone would take 6.1 GiB). Each chunk_size^2 buffer is 64 MiB at the
+    default, so three bandwidths need more than the bound, and ``chunk_size=8192`` quadruples each buffer.
 
     :param x: first sample (e.g. the agent's), shape (n, d)
     :param y: second sample (e.g. the demonstrations), shape (m, d)
