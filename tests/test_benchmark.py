@@ -289,9 +289,10 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert ours[5] == f"{iqm['softcon']['iqm']:.2f} [{low:.2f}, {high:.2f}]"
     assert (tmp_path / "curves_InvertedDoublePendulum-v5.png").stat().st_size > 1000
     first = (tmp_path / "iqm.json").read_text()
+    np.random.seed(12345)  # rliable resamples from numpy's global RNG: the report seeds it, then restores it
     report(argparse.Namespace(out=str(tmp_path)))
-    # rliable's bootstrap is seeded by default: a rerun of report reproduces the intervals
     assert (tmp_path / "iqm.json").read_text() == first
+    assert np.random.get_state()[1][0] == np.random.RandomState(12345).get_state()[1][0]
 
 
 def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
@@ -316,3 +317,71 @@ def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     benchmark_main(["tables", str(readme)])
     assert readme.read_text() == synced
     benchmark_main(["tables", str(readme), "--check"])
+
+
+def _record(algo, env, seed, final, variant="default", budget=1000):
+    spec = RunSpec(algo, env, seed, budget, variant)
+    return {**spec.__dict__, "run_id": spec.run_id, "final_mean": float(final)}
+
+
+def _pair_count(xs, ys) -> float:
+    """P(X > Y) by brute force over all pairs of runs, ties counting half."""
+    return sum((x > y) + 0.5 * (x == y) for x in xs for y in ys) / (len(xs) * len(ys))
+
+
+def test_probability_of_improvement_is_the_share_of_winning_pairs(tmp_path):
+    finals = {
+        ("softcon", "Hopper-v5"): [30, 10, 50],
+        ("softcon", "Walker2d-v5"): [5, 6, 7],
+        ("pofd", "Hopper-v5"): [20, 20, 40, 10],  # four runs, one tie with ours
+        ("pofd", "Walker2d-v5"): [1, 2, 3],
+        ("ppo", "Hopper-v5"): [60, 70],  # above ours on its only task
+    }
+    records = [_record(algo, env, seed, value) for (algo, env), values in finals.items() for seed, value in enumerate(values)]
+    records.append(_record("pofd", "Hopper-v5", 0, 1e6, variant="other"))  # another variant takes no part
+    reporting.write_improvement(records, tmp_path)
+    result = json.loads((tmp_path / "improvement.json").read_text())["methods"]
+    for algo in ("pofd", "ppo"):
+        for task, entry in result[algo]["tasks"].items():
+            env = task.split("/")[0]
+            assert entry["probability"] == pytest.approx(_pair_count(finals["softcon", env], finals[algo, env]))
+            assert 0.0 <= entry["ci95"][0] <= entry["probability"] <= entry["ci95"][1] <= 1.0
+    assert set(result["pofd"]["tasks"]) == {"Hopper-v5/1000", "Walker2d-v5/1000"} and set(result["ppo"]["tasks"]) == {
+        "Hopper-v5/1000"
+    }
+    assert result["pofd"]["tasks"]["Walker2d-v5/1000"]["probability"] == 1.0 and result["ppo"]["all"]["probability"] == 0.0
+    # over both tasks: the first three runs of each on each task, the per-task probabilities averaged
+    pofd_first = {env: finals["pofd", env][:3] for env in ("Hopper-v5", "Walker2d-v5")}
+    expected = np.mean([_pair_count(finals["softcon", env], pofd_first[env]) for env in pofd_first])
+    assert result["pofd"]["all"]["probability"] == pytest.approx(expected) and result["pofd"]["all"]["runs"] == [3, 3]
+    table = (tmp_path / "improvement.md").read_text()
+    assert "| PPO | " in table and "| POfD | " in table
+    first = (tmp_path / "improvement.json").read_text()
+    np.random.seed(7)
+    reporting.write_improvement(records, tmp_path)
+    assert (tmp_path / "improvement.json").read_text() == first  # the bootstrap is seeded whatever numpy's state
+    (tmp_path / "improvement.json").unlink()
+    reporting.write_improvement([r for r in records if r["algo"] != "softcon"], tmp_path)
+    assert not (tmp_path / "improvement.json").exists()  # without ours there is nothing to report
+
+
+def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_path, capsys):
+    reference_values = {0: 100.0, 1: 200.0, 2: 300.0}
+    variant_values = {0: 150.0, 2: 250.0, 5: 999.0}  # seed 1 missing, seed 5 has no reference
+    for folder, variant, values in (("ref", "default", reference_values), ("new", "tight", variant_values)):
+        for seed, value in values.items():
+            record = _record("softcon", "Hopper-v5", seed, value, variant)
+            path = tmp_path / folder / "runs" / record["run_id"] / "final_eval.json"
+            path.parent.mkdir(parents=True)
+            path.write_text(json.dumps(record))
+    benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref")])
+    rows = [line for line in (tmp_path / "new" / "paired.md").read_text().splitlines() if line.startswith("| Hopper-v5")]
+    assert len(rows) == 1
+    cells = [cell.strip() for cell in rows[0].strip("|").split("|")]
+    differences = np.array([150.0 - 100.0, 250.0 - 300.0])
+    assert cells[3:5] == ["tight", "2"]
+    assert cells[7] == f"{differences.mean():.1f} +- {differences.std():.1f}" and cells[8] == "1 of 2"
+    assert cells[9] == "s0: 50.0, s2: -50.0"
+    with pytest.raises(SystemExit, match="--reference-variant"):
+        benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"),
+                        "--reference-variant", "missing"])  # fmt: skip

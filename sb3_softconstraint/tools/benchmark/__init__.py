@@ -90,6 +90,12 @@ def main(argv: list[str] | None = None) -> None:
     report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
     report_parser.add_argument("--out", default="results/benchmark", help="the grid's folder; with --storage, the report's")
     _grid_options(report_parser)
+    compare_parser = commands.add_parser(
+        "compare", help="each variant of a grid against a reference grid, paired by seed (writes paired.md)"
+    )
+    compare_parser.add_argument("--out", default="results/benchmark", help="the grid whose variants are compared")
+    compare_parser.add_argument("--reference", default=None, help="the reference grid's folder (default: --out)")
+    compare_parser.add_argument("--reference-variant", default="default", help="the reference runs' variant")
     tables_parser = commands.add_parser(
         "tables", help="refill the result tables of Markdown pages (default: README.md and docs/) from the seeds.md they quote"
     )
@@ -97,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     tables_parser.add_argument("--check", action="store_true", help="only fail if a table differs")
     args = parser.parse_args(argv)
     commands_run = {"run": run.run, "worker": worker.worker, "status": status.status, "report": report.report,
-                    "tables": report.tables}  # fmt: skip
+                    "compare": report.compare, "tables": report.tables}  # fmt: skip
     commands_run[args.command](args)
 
 

@@ -2,15 +2,19 @@
 
 ``report`` writes ``runs.csv`` (every run), ``table.md`` (mean +- std over seeds per method and task,
 the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), ``iqm.md`` / ``iqm.json``
-(rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random))
-and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``tables`` keeps the result tables quoted
-in the docs equal to the ``seeds.md`` they come from.
+(rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)),
+``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
+the tasks) and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
+grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
+docs equal to the ``seeds.md`` they come from.
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -104,12 +108,25 @@ def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
     (out / "seeds.md").write_text("\n".join(lines))
 
 
+@contextlib.contextmanager
+def _seeded_bootstrap() -> Iterator[None]:
+    """numpy's global RNG seeded for rliable's bootstrap and restored after it, so that a report's intervals are the
+    same on every rerun: rliable draws its resamples from ``np.random`` whatever random state it is given."""
+    state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def iqm_intervals(scores: dict[str, np.ndarray]) -> dict[str, tuple[float, float, float]]:
     """rliable's IQM and 95% stratified-bootstrap interval per method; ``scores[method]`` is (runs, tasks)."""
     from rliable import library as rly
     from rliable import metrics
 
-    point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    with _seeded_bootstrap():
+        point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
     return {algo: (float(point[algo][0]), float(intervals[algo][0][0]), float(intervals[algo][1][0])) for algo in scores}
 
 
@@ -143,6 +160,134 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         lines.append(f"| {name} | {value['iqm']:.3f} | [{low:.3f}, {high:.3f}] | {runs} |")
     lines.append(f"\nTasks: {', '.join(envs)}; normalisation (R - random) / (demo - random).")
     (out / "iqm.md").write_text("\n".join(lines) + "\n")
+
+
+#: the method whose probability of improvement over every other method ``improvement.md`` reports
+OURS = "softcon"
+
+
+def improvement_interval(ours: np.ndarray, other: np.ndarray) -> tuple[float, float, float]:
+    """rliable's probability of improvement P(ours > other) (the Mann-Whitney U statistic over all pairs of runs,
+    ties counting half, averaged over tasks) and its 95% stratified independent-bootstrap interval; ``ours`` and
+    ``other`` are (runs, tasks) with the tasks in the same order."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    with _seeded_bootstrap():
+        point, intervals = rly.get_interval_estimates({"pair": [ours, other]}, metrics.probability_of_improvement, reps=2000)
+    low, high = np.ravel(intervals["pair"])
+    return float(point["pair"]), float(low), float(high)
+
+
+def _grouped_finals(records: list[dict[str, Any]], variant: str = "default") -> dict[str, dict[tuple[str, int], list[float]]]:
+    """``finals[algo][(env, budget)]``: the final returns of ``variant``'s runs, in seed order."""
+    finals: dict[str, dict[tuple[str, int], list[float]]] = {}
+    for record in sorted(records, key=lambda record: int(record["seed"])):
+        if record["variant"] == variant:
+            task = (record["env"], int(record["budget"]))
+            finals.setdefault(record["algo"], {}).setdefault(task, []).append(float(record["final_mean"]))
+    return finals
+
+
+def write_improvement(records: list[dict[str, Any]], out: Path) -> None:
+    """``improvement.md`` / ``improvement.json``: the probability that ours beats each other method of the grid's
+    default variant, on each task and over the tasks both ran (with the same number of runs on each: the first
+    seeds), with 95% intervals. Nothing is written without ours and one other method."""
+    finals = _grouped_finals(records)
+    if OURS not in finals or len(finals) < 2:
+        return
+    tasks = sorted({task for per_task in finals.values() for task in per_task})
+    result: dict[str, dict[str, Any]] = {}
+    for algo in sorted(set(finals) - {OURS}):
+        shared = [task for task in tasks if task in finals[algo] and task in finals[OURS]]
+        if not shared:
+            continue
+        entry: dict[str, Any] = {"tasks": {}}
+        for env, budget in shared:
+            ours, other = np.array([finals[OURS][env, budget]]).T, np.array([finals[algo][env, budget]]).T
+            point, low, high = improvement_interval(ours, other)
+            entry["tasks"][f"{env}/{budget}"] = {"probability": point, "ci95": [low, high],
+                                                 "runs": [len(ours), len(other)]}  # fmt: skip
+        n_ours = min(len(finals[OURS][task]) for task in shared)
+        n_other = min(len(finals[algo][task]) for task in shared)
+        ours = np.array([finals[OURS][task][:n_ours] for task in shared]).T
+        other = np.array([finals[algo][task][:n_other] for task in shared]).T
+        point, low, high = improvement_interval(ours, other)
+        entry["all"] = {"probability": point, "ci95": [low, high], "runs": [n_ours, n_other],
+                        "tasks": [f"{env}/{budget}" for env, budget in shared]}  # fmt: skip
+        result[algo] = entry
+    if not result:
+        return
+    (out / "improvement.json").write_text(json.dumps({"ours": OURS, "methods": result}, indent=2) + "\n")
+    labels = [f"{env}/{budget}" for env, budget in tasks]
+    lines = [
+        f"P(ours > method): the probability that a run of {METHOD_NAMES.get(OURS, OURS)} ends above a run of the method "
+        "(rliable's probability of improvement; 0.5 is a tie), with 95% stratified-bootstrap intervals.",
+        "",
+        "| method | " + " | ".join(f"{env}, {budget:,}" for env, budget in tasks) + " | all tasks |",
+        "|---|" + "---|" * len(tasks) + "---|",
+    ]
+
+    def cell(value: dict[str, Any] | None) -> str:
+        return f"{value['probability']:.2f} [{value['ci95'][0]:.2f}, {value['ci95'][1]:.2f}]" if value else "-"
+
+    for algo, entry in sorted(result.items(), key=lambda item: item[1]["all"]["probability"]):
+        cells = " | ".join(cell(entry["tasks"].get(label)) for label in labels)
+        lines.append(f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {cell(entry['all'])} |")
+    (out / "improvement.md").write_text("\n".join(lines) + "\n")
+
+
+def paired_runs(
+    records: list[dict[str, Any]], references: list[dict[str, Any]], reference_variant: str = "default"
+) -> dict[tuple[str, int, str, str], list[tuple[int, float, float]]]:
+    """``pairs[(env, budget, algo, variant)]``: (seed, reference return, variant return) for each seed that a variant
+    of ``records`` and ``reference_variant`` of ``references`` both ran (same method, task and budget)."""
+    reference = {(r["algo"], r["env"], int(r["budget"]), int(r["seed"])): float(r["final_mean"])
+                 for r in references if r["variant"] == reference_variant}  # fmt: skip
+    pairs: dict[tuple[str, int, str, str], list[tuple[int, float, float]]] = {}
+    for record in records:
+        key = (record["algo"], record["env"], int(record["budget"]), int(record["seed"]))
+        if key in reference and not (record["variant"] == reference_variant and records is references):
+            group = pairs.setdefault((record["env"], int(record["budget"]), record["algo"], record["variant"]), [])
+            group.append((key[3], reference[key], float(record["final_mean"])))
+    return {key: sorted(group) for key, group in sorted(pairs.items())}
+
+
+def paired_table(pairs: dict[tuple[str, int, str, str], list[tuple[int, float, float]]], reference_variant: str) -> str:
+    """Markdown of :func:`paired_runs`: both means, the paired difference (variant - reference) and how many seeds the
+    variant raised."""
+    lines = [
+        f"| task | budget | method | variant | seeds | {reference_variant}: mean +- std | variant: mean +- std "
+        "| paired difference: mean +- std | seeds raised | per seed (variant - reference) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, budget, algo, variant), group in pairs.items():
+        base, new = np.array([pair[1] for pair in group]), np.array([pair[2] for pair in group])
+        difference = new - base
+        per_seed = ", ".join(f"s{seed}: {_short(value - ref)}" for seed, ref, value in group)
+        lines.append(
+            f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {variant} | {len(group)} "
+            f"| {_short(base.mean())} +- {_short(base.std())} | {_short(new.mean())} +- {_short(new.std())} "
+            f"| {_short(difference.mean())} +- {_short(difference.std())} | {int((difference > 0).sum())} of {len(group)} "
+            f"| {per_seed} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def compare(args: argparse.Namespace) -> None:
+    """Write ``paired.md`` into ``--out``: its variants against ``--reference``'s runs (default: ``--out`` itself)."""
+    out = Path(args.out)
+    records = load_records(out)
+    if not records:
+        raise SystemExit(f"no finished runs under {out / 'runs'}")
+    references = load_records(Path(args.reference)) if args.reference else records
+    pairs = paired_runs(records, references, args.reference_variant)
+    if not pairs:
+        raise SystemExit(f"no run under {out / 'runs'} has a run of variant {args.reference_variant!r} with the same method, "
+                         f"task, budget and seed under {Path(args.reference or out) / 'runs'}: name the reference grid "
+                         "with --reference and its variant with --reference-variant")  # fmt: skip
+    (out / "paired.md").write_text(paired_table(pairs, args.reference_variant))
+    print((out / "paired.md").read_text())
 
 
 def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
@@ -216,6 +361,7 @@ def report(args: argparse.Namespace) -> None:
     write_table(records, out)
     write_seed_table(records, out)
     write_iqm(records, out)
+    write_improvement(records, out)
     write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
