@@ -382,6 +382,12 @@ def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_
     assert cells[3:5] == ["tight", "2"]
     assert cells[7] == f"{differences.mean():.1f} +- {differences.std():.1f}" and cells[8] == "1 of 2"
     assert cells[9] == "s0: 50.0, s2: -50.0"
+    # --output names the table; without --reference a folder's own default runs are the reference, and its
+    # default runs are not paired with themselves
+    benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"), "--output", "x.md"])
+    assert (tmp_path / "new" / "x.md").read_text() == (tmp_path / "new" / "paired.md").read_text()
+    with pytest.raises(SystemExit, match="no run under"):
+        benchmark_main(["compare", "--out", str(tmp_path / "ref")])
     with pytest.raises(SystemExit, match="--reference-variant"):
         benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"),
                         "--reference-variant", "missing"])  # fmt: skip

@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     compare_parser.add_argument("--out", default="results/benchmark", help="the grid whose variants are compared")
     compare_parser.add_argument("--reference", default=None, help="the reference grid's folder (default: --out)")
     compare_parser.add_argument("--reference-variant", default="default", help="the reference runs' variant")
+    compare_parser.add_argument("--output", default="paired.md", help="the table's file name in --out")
     tables_parser = commands.add_parser(
         "tables", help="refill the result tables of Markdown pages (default: README.md and docs/) from the seeds.md they quote"
     )

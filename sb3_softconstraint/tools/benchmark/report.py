@@ -275,7 +275,8 @@ def paired_table(pairs: dict[tuple[str, int, str, str], list[tuple[int, float, f
 
 
 def compare(args: argparse.Namespace) -> None:
-    """Write ``paired.md`` into ``--out``: its variants against ``--reference``'s runs (default: ``--out`` itself)."""
+    """Write ``--output`` (default ``paired.md``) into ``--out``: its variants against ``--reference``'s runs (default:
+    ``--out`` itself)."""
     out = Path(args.out)
     records = load_records(out)
     if not records:
@@ -286,8 +287,9 @@ def compare(args: argparse.Namespace) -> None:
         raise SystemExit(f"no run under {out / 'runs'} has a run of variant {args.reference_variant!r} with the same method, "
                          f"task, budget and seed under {Path(args.reference or out) / 'runs'}: name the reference grid "
                          "with --reference and its variant with --reference-variant")  # fmt: skip
-    (out / "paired.md").write_text(paired_table(pairs, args.reference_variant))
-    print((out / "paired.md").read_text())
+    path = out / getattr(args, "output", "paired.md")
+    path.write_text(paired_table(pairs, args.reference_variant))
+    print(path.read_text())
 
 
 def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
