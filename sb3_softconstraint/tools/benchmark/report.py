@@ -287,7 +287,7 @@ def compare(args: argparse.Namespace) -> None:
         raise SystemExit(f"no run under {out / 'runs'} has a run of variant {args.reference_variant!r} with the same method, "
                          f"task, budget and seed under {Path(args.reference or out) / 'runs'}: name the reference grid "
                          "with --reference and its variant with --reference-variant")  # fmt: skip
-    path = out / getattr(args, "output", "paired.md")
+    path = out / args.output
     path.write_text(paired_table(pairs, args.reference_variant))
     print(path.read_text())
 
