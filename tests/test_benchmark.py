@@ -105,6 +105,17 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
                      "sb3-softcon benchmark " + " ".join(subset)]  # fmt: skip
 
 
+def test_enqueueing_into_a_database_also_records_the_command_in_the_folder(tmp_path, monkeypatch):
+    """The database is not committed with the results: the folder must say how its runs were queued."""
+    monkeypatch.setattr(benchmark, "execute", lambda *a: pytest.fail("--workers 0 only enqueues"))
+    out, url = tmp_path / "grid", f"sqlite:///{tmp_path / 'queue.db'}"
+    argv = ["run", "--seeds", "0", "--storage", url, "--workers", "0", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
+    benchmark.run(spec_args(out, seeds=[0], storage=url, workers=0))
+    assert (out / "command.txt").read_text().splitlines() == ["sb3-softcon benchmark " + " ".join(argv)]
+    assert len(json.loads((out / "specs.json").read_text())) == 7
+
+
 def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
     """A --params value with parentheses and brackets (a policy_kwargs dict) is a shell syntax error unquoted."""
     import shlex

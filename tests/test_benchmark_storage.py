@@ -41,8 +41,8 @@ def completed_by_run(trials) -> dict[str, list]:
     return result
 
 
-def test_enqueue_is_idempotent_and_a_larger_grid_adds_only_its_new_runs(postgres_url, capsys):
-    where = ["--storage", postgres_url, "--study", "enqueue"]
+def test_enqueue_is_idempotent_and_a_larger_grid_adds_only_its_new_runs(postgres_url, tmp_path, capsys):
+    where = ["--storage", postgres_url, "--study", "enqueue", "--out", str(tmp_path / "queued")]
     benchmark_main(["run", *GRID, *where])  # --storage alone only enqueues
     trials = grid_trials(postgres_url, "enqueue")
     assert len(trials) == 6 and {trial.state for trial in trials} == {TrialState.WAITING}
@@ -63,7 +63,7 @@ def test_a_failing_run_is_recorded_with_its_error_and_queued_again_on_request(po
     broken = ["--algos", "ppo", "--envs", IDP, "--seeds", "0", "--budget", "1000", "--params", "standin_fail:1",
               "--variant", "broken"]  # fmt: skip
     where = ["--storage", postgres_url, "--study", "failing"]
-    benchmark_main(["run", *broken, *where])
+    benchmark_main(["run", *broken, *where, "--out", str(tmp_path / "worker")])
     benchmark_main(["worker", *where, "--out", str(tmp_path / "worker"), "--no-wait"])
     (trial,) = grid_trials(postgres_url, "failing")
     assert trial.state == TrialState.FAIL
@@ -71,9 +71,9 @@ def test_a_failing_run_is_recorded_with_its_error_and_queued_again_on_request(po
     capsys.readouterr()
     benchmark_main(["status", *where])
     assert "0 done, 0 running, 0 waiting, 1 failed" in capsys.readouterr().out
-    benchmark_main(["run", *broken, *where])  # without --retry-failed: nothing
+    benchmark_main(["run", *broken, *where, "--out", str(tmp_path / "worker")])  # without --retry-failed: nothing
     assert len(grid_trials(postgres_url, "failing")) == 1
-    benchmark_main(["run", *broken, *where, "--retry-failed"])
+    benchmark_main(["run", *broken, *where, "--out", str(tmp_path / "worker"), "--retry-failed"])
     assert [trial.state for trial in grid_trials(postgres_url, "failing")] == [TrialState.FAIL, TrialState.WAITING]
 
 
@@ -98,7 +98,7 @@ def _training_on(url: str, study: str, pid: int):
 
 def test_a_killed_workers_run_is_retried_and_the_report_equals_one_machines(postgres_url, tmp_path, monkeypatch, capsys):
     where = ["--storage", postgres_url, "--study", "killed"]
-    benchmark_main(["run", *GRID, *where, *FAST_HEARTBEAT])
+    benchmark_main(["run", *GRID, *where, *FAST_HEARTBEAT, "--out", str(tmp_path / "queued")])
     command = [sys.executable, "-m", "sb3_softconstraint.tools.benchmark", "worker", *where, *FAST_HEARTBEAT]
     env = {**os.environ, STANDIN_ENV: "3"}
     # own sessions: killing a worker's process group kills its training subprocess too, as a machine's death does

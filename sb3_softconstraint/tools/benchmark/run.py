@@ -357,17 +357,15 @@ def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     specs = build_specs(args)
     workers = args.workers if args.workers is not None else (0 if args.storage else 2)
-    if not args.storage or workers:
-        out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     grid = Grid(storage_url(args), args.study, create=True, heartbeat_interval=args.heartbeat_interval,
                 grace_period=args.grace_period, max_retry=args.max_retry)  # fmt: skip
     command = shlex.join(["sb3-softcon", "benchmark", *sys.argv[1:]])
-    if args.storage:  # the study is the record: every coordinating command on it
+    if args.storage:  # the study is the record every machine sees: every coordinating command on it
         commands = grid.study.user_attrs.get("commands", [])
         if command not in commands:
             grid.study.set_user_attr("commands", [*commands, command])
-    else:
-        _record_invocation(out, specs, command)
+    _record_invocation(out, specs, command)  # and the folder, which is what gets committed (a database is not)
     protocol = {"eval_freq": args.eval_freq or max(args.budget // 20, 1), "eval_episodes": args.eval_episodes,
                 "final_episodes": args.final_episodes}  # fmt: skip
     queued = grid.enqueue(specs, protocol, retry_failed=args.retry_failed)
