@@ -21,11 +21,14 @@ common: &common
 
 # This algorithm's own settings, the same on every task.
 method: &method
-  # d_0 = 0.1 x the untrained policy's MMD^2, annealed by 0.1% per update (paper eq. 4); the paper's raw
+  # The kernel's bandwidth and d_0 from the demos alone, the same for every seed: sigma the demos' median distance,
+  # d_0 = 0.04 x the MMD^2 reference of the demos (d_0 ~ 0.05 on Hopper-v5 and HalfCheetah-v5), annealed by 0.1%
+  # per update (paper eq. 4). Chosen on Hopper-v5 and HalfCheetah-v5 (docs/report/phase1.md); the paper's raw
   # d_0 = 1e-3 sits below what the demonstrator itself scores on its own demo (README, "tolerance").
-  tolerance: 0.1
+  bandwidth: demos
+  tolerance: 0.04
   tolerance_growth: 0.001
-  tolerance_scale: initial
+  tolerance_scale: demos
 
 MountainCarContinuous-v0:  # S1: +1 on reaching the goal
   <<: [*common, *method]

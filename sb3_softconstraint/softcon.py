@@ -51,29 +51,31 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     advantages are computed) and GAE. Features are [observation through the live VecNormalize
     statistics, clipped or one-hot action], standardised by the demos' statistics.
 
-    :param tolerance: d_0. With ``tolerance_scale="initial"`` (default) a fraction of the MMD^2 of the
-        first batch (that of the untrained policy), floored at the estimator's noise level K (1/n + 1/m) (K
-        kernels, n batch and m demo pairs) with a warning, so that a first MMD^2 <= 0 (a behaviour-cloned or
-        warm-started policy) cannot give d_0 <= 0; with ``"absolute"`` the raw MMD^2 value of the paper's
-        eq. final_objective (the paper uses 1e-3 on its own, unreported, MMD scale)
+    :param tolerance: d_0, read as ``tolerance_scale`` says. With ``"demos"`` (default) a fraction of the MMD^2
+        reference of the demos alone (see ``tolerance_scale``); with ``"initial"`` a fraction of the MMD^2 of the
+        first batch (that of the untrained policy); with ``"absolute"`` the raw MMD^2 value of the paper's eq.
+        final_objective (the paper uses 1e-3 on its own, unreported, MMD scale). A relative d_0 is floored at the
+        estimator's noise level K (1/n + 1/m) (K kernels, n batch and m demo pairs) with a warning, so that a
+        reference <= 0 (a behaviour-cloned or warm-started first batch, a kernel far narrower than the demos'
+        spacing) cannot give d_0 <= 0. The default 0.04 gives d_0 = 0.050 on Hopper-v5 and 0.052 on
+        HalfCheetah-v5 with the demos' bandwidth; it was chosen against 0.01 and 0.1 on those two tasks (the
+        paired comparisons of docs/report/phase1.md)
     :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
-    :param tolerance_scale: ``"initial"``, ``"absolute"`` or ``"demos"``, how ``tolerance`` is read (see above).
-        Relative is the default because MMD^2 values depend on the task, the features and the bandwidth:
-        on Hopper a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory
-        demo, above the paper's 1e-3, while a random policy scores ~0.14. ``"initial"`` varies with the seed
-        (HalfCheetah-v5 200k pilot: 1.13, 0.33, 0.16). ``"demos"``: a fraction of the MMD^2 that a batch distributed
-        exactly like the demos but out of the kernel's reach would score, 2 mean_{i != j} k(y_i, y_j) over the
-        standardised demo features (at most 1,000, a fixed subset of larger demos; the diagonal included for the
-        biased estimator), computed at the first update: no first batch enters it, so with ``bandwidth="demos"``
-        (or a given sigma) d_0 is the same for every seed. With the demos' median bandwidth the typical pair sits
-        at distance sigma, so the reference stays near 2 exp(-1/2) ~ 1.2 on any task: measured 1.24 on the shipped
-        Hopper-v5 demo and 1.30 on HalfCheetah-v5's, against an untrained policy's first batch (zoo settings,
-        seeds 0-2) of 0.41, 0.42, 0.41 (Hopper) and 0.74, 0.73, 0.60 (HalfCheetah) under the default bandwidth
-        (``results/demo_references/measure.py``);
-        so ``tolerance=0.1`` gives d_0 ~ 0.12-0.13, 3x today's default on Hopper and 2x on HalfCheetah, and
-        today's d_0 corresponds to ``tolerance`` ~ 0.033 (Hopper) and ~ 0.05 (HalfCheetah). The MMD^2 between
-        two halves of the demos is no scale: random halves score ~0 (noise), a one-trajectory demo's first and
-        second halves 0.16 on Hopper and 4e-4 on HalfCheetah
+    :param tolerance_scale: ``"demos"`` (default), ``"initial"`` or ``"absolute"``, how ``tolerance`` is read.
+        Relative scales exist because MMD^2 values depend on the task, the features and the bandwidth: on Hopper
+        a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory demo, above the
+        paper's 1e-3, while a random policy scores ~0.14. ``"demos"``: a fraction of the MMD^2 that a batch
+        distributed exactly like the demos but out of the kernel's reach would score, 2 mean_{i != j} k(y_i, y_j)
+        over the standardised demo features (at most 1,000, a fixed subset of larger demos; the diagonal included
+        for the biased estimator), computed at the first update: no first batch enters it, so with
+        ``bandwidth="demos"`` (or a given sigma) d_0 is the same for every seed. With the demos' median bandwidth
+        the typical pair sits at distance sigma, so the reference stays near 2 exp(-1/2) ~ 1.2 on any task:
+        measured 1.24 on the shipped Hopper-v5 demo and 1.30 on HalfCheetah-v5's
+        (``results/demo_references/measure.py``). ``"initial"`` (the default before Phase 1): a fraction of the
+        untrained policy's first-batch MMD^2, which varies with the seed (HalfCheetah-v5 200k pilot: 1.13, 0.33,
+        0.16; with the pooled bandwidth, seeds 0-2: 0.41, 0.42, 0.41 on Hopper and 0.74, 0.73, 0.60 on
+        HalfCheetah). The MMD^2 between two halves of the demos is no scale: random halves score ~0 (noise), a
+        one-trajectory demo's first and second halves 0.16 on Hopper and 4e-4 on HalfCheetah
     :param no_reward_step: the step of a batch without any reward (case ``"no_reward"``, g = 0).
         ``"recovery"`` (default): the recovery step, natural-gradient descent on MMD^2 to the edge of the trust
         region, whether the constraint is violated or not. ``"none"``: keep theta_k (the line search is not run,
@@ -92,9 +94,9 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         env: GymEnv | str,
         demos: DemoSource | None = None,
         demo_features: DemoFeatures | None = None,
-        tolerance: float = 0.1,
+        tolerance: float = 0.04,
         tolerance_growth: float = 1e-3,
-        tolerance_scale: str = "initial",
+        tolerance_scale: str = "demos",
         no_reward_step: str = "recovery",
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
@@ -112,7 +114,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
         fvp_sub_sampling: int = 1,
-        bandwidth: float | Sequence[float] | str | None = None,
+        bandwidth: float | Sequence[float] | str | None = "demos",
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
         mmd_max_batch_samples: int | None = None,

@@ -1,5 +1,5 @@
 """The Phase 1 options of issue 25: ``bandwidth="demos"``, ``tolerance_scale="demos"`` and ``no_reward_step``;
-each against an independent computation, and the defaults as before."""
+each against an independent computation, and the defaults Phase 1 chose."""
 
 import inspect
 import math
@@ -61,15 +61,37 @@ def test_every_mmd_method_accepts_the_demo_bandwidth(pendulum_demos, cls):
     assert cls("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth="demos", **TINY).bandwidth == "demos"
 
 
-def test_defaults_are_unchanged(pendulum_demos):
-    """The defaults are today's: the pooled median of the first batch and the demos, d_0 relative to the first batch's
-    MMD^2, and a reward-free batch takes the recovery step."""
+def test_defaults_are_the_phase1_choice(pendulum_demos):
+    """The defaults chosen in Phase 1: the kernel and d_0 from the demos alone (d_0 = 0.04 x the demos' reference),
+    the recovery step on a reward-free batch; checked against numpy on the demo features built by hand."""
     params = inspect.signature(SoftConstraintTRPO.__init__).parameters
-    assert params["bandwidth"].default is None
-    assert params["tolerance_scale"].default == "initial"
+    assert params["tolerance"].default == 0.04
+    assert params["tolerance_scale"].default == "demos"
     assert params["no_reward_step"].default == "recovery"
+    for cls in (SoftConstraintTRPO, MMDImitation, MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO):
+        assert inspect.signature(cls.__init__).parameters["bandwidth"].default == "demos", cls
 
     model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    _first_update(model)
+    distances = pdist(_demo_features_by_hand(pendulum_demos))
+    sigma = float(np.median(distances))
+    assert model.kernel_bandwidth_[0] == pytest.approx(sigma, rel=1e-4)
+    reference = 2 * np.exp(-(distances**2) / (2 * sigma**2)).mean()
+    assert model.current_tolerance_ == pytest.approx(0.04 * reference * (1 + model.tolerance_growth), rel=1e-4)
+
+    rewardless = SoftConstraintTRPO("MlpPolicy", _rewardless_env(), demos=pendulum_demos, seed=0, **TINY)
+    logged = _first_update(rewardless)
+    assert logged["train/step_case"] == "no_reward" and logged["train/recovery"] == 1.0
+    assert "train/is_line_search_success" in logged
+
+
+def test_the_earlier_defaults_read_the_first_batch(pendulum_demos):
+    """``bandwidth=None, tolerance_scale="initial"`` (the defaults before Phase 1): the pooled median of the first
+    batch and the demos, d_0 relative to the first batch's MMD^2."""
+    model = SoftConstraintTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=None, tolerance=0.1, tolerance_scale="initial",
+        seed=0, **TINY,
+    )  # fmt: skip
     model.set_logger(configure(None, []))
     collect_one_batch(model)
     replica = th.Generator(device=model._torch_rng.device)
@@ -79,11 +101,6 @@ def test_defaults_are_unchanged(pendulum_demos):
     logged = model.logger.name_to_value
     assert model.kernel_bandwidth_ == [median_bandwidth(agent_x, demo_x, generator=replica)]
     assert model.current_tolerance_ == pytest.approx(0.1 * logged["train/mmd2"] * (1 + model.tolerance_growth), rel=1e-12)
-
-    rewardless = SoftConstraintTRPO("MlpPolicy", _rewardless_env(), demos=pendulum_demos, seed=0, **TINY)
-    logged = _first_update(rewardless)
-    assert logged["train/step_case"] == "no_reward" and logged["train/recovery"] == 1.0
-    assert "train/is_line_search_success" in logged
 
 
 # ------------------------------------------------------------------------------------------------ the MMD helpers
@@ -118,8 +135,8 @@ def test_demo_bandwidth_is_the_median_of_the_demos_alone(pendulum_demos):
         assert logged["train/kernel_bandwidth"] == model.kernel_bandwidth_[0]
         sigmas.append(model.kernel_bandwidth_[0])
     assert sigmas[0] == sigmas[1]
-    # Not the default's pooled median, which the first batch moves.
-    pooled = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    # Not the pooled median of bandwidth=None, which the first batch moves.
+    pooled = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=None, seed=0, **TINY)
     _first_update(pooled)
     assert abs(pooled.kernel_bandwidth_[0] - expected) > 1e-2 * expected
 
@@ -156,7 +173,7 @@ def test_demo_tolerance_scale_with_a_given_bandwidth_ignores_the_first_batch(pen
     d0 = []
     for seed in (0, 1):
         model = SoftConstraintTRPO(
-            "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=2.0, tolerance_scale="demos",
+            "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=2.0, tolerance=0.1, tolerance_scale="demos",
             tolerance_growth=0.0, seed=seed, **TINY,
         )  # fmt: skip
         _first_update(model)
@@ -168,7 +185,7 @@ def test_demo_tolerance_scale_with_a_given_bandwidth_ignores_the_first_batch(pen
 def test_demo_tolerance_scale_is_floored_at_the_noise_level(pendulum_demos):
     """A sigma far below the demos' spacing makes every kernel value ~0: d_0 is read against the noise level instead."""
     model = SoftConstraintTRPO(
-        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=1e-3, tolerance_scale="demos", tolerance_growth=0.0,
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=1e-3, tolerance=0.1, tolerance_scale="demos", tolerance_growth=0.0,
         seed=0, **TINY,
     )  # fmt: skip
     with pytest.warns(UserWarning, match="noise level"):

@@ -232,7 +232,7 @@ class DemoGuidedTRPO(TRPO):
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
         fvp_sub_sampling: int = 1,
-        bandwidth: float | Sequence[float] | str | None = None,
+        bandwidth: float | Sequence[float] | str | None = "demos",
         mmd_estimator: str = "unbiased",
         mmd_max_demo_samples: int | None = 5000,
         mmd_max_batch_samples: int | None = None,

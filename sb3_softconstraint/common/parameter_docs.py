@@ -49,11 +49,13 @@ SHARED_PARAMETERS: dict[str, str] = {
     "(sub-sampled) batch, as the original TRPO code and OpenAI baselines do: about k times cheaper solves, the "
     "gradients g and b, the step's size and the line search's KL still on every pair. 1 (default): all pairs",
     "bandwidth": "sigma of the Gaussian kernel on the standardised features, a float or a list of floats (sum of "
-    "kernels). None (default): the median heuristic on the first update's pooled features (first batch and demos), "
-    'then fixed; it varies with the seed through the first batch. ``"demos"``: the median heuristic on the '
-    "standardised demo features alone (at most 1,000 pairs, a fixed subset of larger demos), computed at the first "
-    "update (the demos go through the live VecNormalize statistics) and then fixed: the same sigma for every seed, "
-    "up to the VecNormalize statistics, which the standardisation by the demos' own statistics mostly cancels",
+    'kernels). ``"demos"`` (default): the median heuristic on the standardised demo features alone (at most 1,000 '
+    "pairs, a fixed subset of larger demos), computed at the first update (the demos go through the live "
+    "VecNormalize statistics) and then fixed: the same sigma for every seed, up to the VecNormalize statistics, which "
+    "the standardisation by the demos' own statistics mostly cancels. None: the median heuristic on the first "
+    "update's pooled features (first batch and demos), then fixed; it varies with the seed through the first batch "
+    "(HalfCheetah-v5: 23-25 against the demos' 7.0). The default was None until the paired comparisons of "
+    "docs/report/phase1.md chose the demos' median, with ``tolerance_scale='demos'``, on Hopper-v5 and HalfCheetah-v5",
     "mmd_estimator": '``"unbiased"`` (default) or ``"biased"`` estimator of MMD^2',
     "mmd_max_demo_samples": "at most this many demo pairs (resampled every update) enter MMD^2 and the witness; None for all",
     "mmd_max_batch_samples": "at most this many batch pairs enter MMD^2 and the witness (the cost is still evaluated "
