@@ -429,7 +429,9 @@ class _WarmStartedTRPO(SoftConstraintTRPO):
 def test_initial_tolerance_is_floored_at_the_noise_level(pendulum_demos, tmp_path, first_mmd2):
     """tolerance_scale="initial" with a first MMD^2 <= 0 would give d_0 <= 0 for ever (d_k = d_0 (1 + eps)^k);
     d_0 is read against the unbiased estimator's noise level K (1/n + 1/m) instead, with a warning."""
-    model = _WarmStartedTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=0.1, seed=0, **TINY)
+    model = _WarmStartedTRPO(
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=0.1, tolerance_scale="initial", seed=0, **TINY
+    )
     model.first_mmd2 = first_mmd2
     csv_logged(model, tmp_path)
     with pytest.warns(UserWarning, match="noise level"):
