@@ -185,8 +185,8 @@ def test_demo_tolerance_scale_with_a_given_bandwidth_ignores_the_first_batch(pen
 def test_demo_tolerance_scale_is_floored_at_the_noise_level(pendulum_demos):
     """A sigma far below the demos' spacing makes every kernel value ~0: d_0 is read against the noise level instead."""
     model = SoftConstraintTRPO(
-        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=1e-3, tolerance=0.1, tolerance_scale="demos", tolerance_growth=0.0,
-        seed=0, **TINY,
+        "MlpPolicy", "Pendulum-v1", demos=pendulum_demos, bandwidth=1e-3, tolerance=0.1, tolerance_scale="demos",
+        tolerance_growth=0.0, seed=0, **TINY,
     )  # fmt: skip
     with pytest.warns(UserWarning, match="noise level"):
         _first_update(model)
