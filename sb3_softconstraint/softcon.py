@@ -58,8 +58,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         estimator's noise level K (1/n + 1/m) (K kernels, n batch and m demo pairs) with a warning, so that a
         reference <= 0 (a behaviour-cloned or warm-started first batch, a kernel far narrower than the demos'
         spacing) cannot give d_0 <= 0. The default 0.04 gives d_0 = 0.050 on Hopper-v5 and 0.052 on
-        HalfCheetah-v5 with the demos' bandwidth; it was chosen against 0.01 on those two tasks (the paired
-        comparisons of docs/report/phase1.md, where 0.1 is still being compared)
+        HalfCheetah-v5 with the demos' bandwidth; it was chosen against 0.01 and 0.1 on those two tasks (the paired
+        comparisons of docs/report/phase1.md)
     :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
     :param tolerance_scale: ``"demos"`` (default), ``"initial"`` or ``"absolute"``, how ``tolerance`` is read.
         Relative scales exist because MMD^2 values depend on the task, the features and the bandwidth: on Hopper
