@@ -376,6 +376,40 @@ def test_probability_of_improvement_is_the_share_of_winning_pairs(tmp_path):
     assert not (tmp_path / "improvement.json").exists()  # without ours there is nothing to report
 
 
+def test_kendall_tau_matches_scipy_on_orders_without_ties():
+    from scipy.stats import kendalltau
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 7):
+        for _ in range(20):
+            first, second = rng.permutation(n).tolist(), rng.normal(size=n).tolist()
+            assert reporting.kendall_tau(first, second) == pytest.approx(kendalltau(first, second).statistic)
+    assert reporting.kendall_tau([1, 2, 3], [10, 20, 30]) == 1.0 and reporting.kendall_tau([1, 2, 3], [3, 2, 1]) == -1.0
+
+
+def test_order_sets_the_methods_by_mean_beside_the_papers_order(tmp_path):
+    finals = {  # Hopper-v5 in the paper: ours 2330 > Pre-train 1356 > MMD-IL 119 > PPO 17
+        "softcon": [100, 300],
+        "pretrain": [900, 1100],
+        "mmd_il": [500],
+        "ppo": [0, 10],
+        "trpo": [2000, 2000],
+    }
+    records = [_record(algo, "Hopper-v5", seed, value) for algo, values in finals.items() for seed, value in enumerate(values)]
+    records.append(_record("softcon", "Hopper-v5", 0, 1e6, variant="other"))  # another variant takes no part
+    records.append(_record("ppo", "Walker2d-v5", 0, 5.0))  # a task with one method has no order
+    reporting.write_order(records, tmp_path)
+    (entry,) = json.loads((tmp_path / "order.json").read_text())
+    assert entry["here"] == ["pretrain", "mmd_il", "softcon", "ppo"]  # TRPO is not in Table 1: left out
+    assert entry["paper"] == ["softcon", "pretrain", "mmd_il", "ppo"]
+    assert entry["ours_rank"] == [3, 1] and entry["runs"] == [1, 2]
+    # pairs: of the 6, ours against each of the 2 above it here are discordant, the other 4 concordant
+    assert entry["kendall_tau"] == pytest.approx((4 - 2) / 6)
+    table = (tmp_path / "order.md").read_text()
+    row = "| Hopper-v5 | 1,000 | 1-2 | Pre-train > MMD-IL > Ours > PPO | Ours > Pre-train > MMD-IL > PPO | 3 / 1 of 4 | 0.33 |"
+    assert row in table
+
+
 def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_path, capsys):
     reference_values = {0: 100.0, 1: 200.0, 2: 300.0}
     variant_values = {0: 150.0, 2: 250.0, 5: 999.0}  # seed 1 missing, seed 5 has no reference

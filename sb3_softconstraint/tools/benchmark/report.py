@@ -4,7 +4,8 @@
 the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), ``iqm.md`` / ``iqm.json``
 (rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)),
 ``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
-the tasks) and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
+the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau) and one
+learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
 grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
 docs equal to the ``seeds.md`` they come from.
 """
@@ -237,6 +238,60 @@ def write_improvement(records: list[dict[str, Any]], out: Path) -> None:
     (out / "improvement.md").write_text("\n".join(lines) + "\n")
 
 
+def kendall_tau(first: list[float], second: list[float]) -> float:
+    """Kendall's tau-a of two scorings of the same items: (concordant - discordant pairs) / all pairs."""
+    pairs = [(i, j) for i in range(len(first)) for j in range(i + 1, len(first))]
+    if not pairs:
+        return float("nan")
+    signs = [np.sign(first[i] - first[j]) * np.sign(second[i] - second[j]) for i, j in pairs]
+    return float(np.sum(signs) / len(pairs))
+
+
+def write_order(records: list[dict[str, Any]], out: Path) -> None:
+    """``order.md`` / ``order.json``: per task, the methods the paper's Table 1 reports ordered by their mean final
+    return here and in the paper, the rank of ours in each and Kendall's tau between the two orders. Nothing is
+    written for a task with fewer than two such methods."""
+    finals = _grouped_finals(records)
+    tasks = sorted({task for per_task in finals.values() for task in per_task})
+    result = []
+    for env, budget in tasks:
+        algos = [algo for algo in finals if (env, budget) in finals[algo] and env in PAPER_TABLE1.get(algo, {})]
+        if len(algos) < 2:
+            continue
+        here = {algo: float(np.mean(finals[algo][env, budget])) for algo in algos}
+        paper = {algo: PAPER_TABLE1[algo][env][0] for algo in algos}
+        order_here = sorted(algos, key=lambda algo: -here[algo])
+        order_paper = sorted(algos, key=lambda algo: -paper[algo])
+        runs = [len(finals[algo][env, budget]) for algo in algos]
+        result.append({
+            "env": env, "budget": budget, "runs": [min(runs), max(runs)], "here": order_here, "paper": order_paper,
+            "ours_rank": [order_here.index(OURS) + 1, order_paper.index(OURS) + 1] if OURS in algos else None,
+            "kendall_tau": kendall_tau([here[algo] for algo in algos], [paper[algo] for algo in algos]),
+        })  # fmt: skip
+    if not result:
+        return
+    (out / "order.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "The methods ordered by mean final return, here and in the paper's Table 1 (the methods both report), the "
+        "rank of ours in each, and Kendall's tau between the two orders (1: the same order, -1: reversed).",
+        "",
+        "| task | steps | runs per method | order here | order in the paper | ours: rank here / paper | Kendall's tau |",
+        "|---|---|---|---|---|---|---|",
+    ]
+
+    def names(order: list[str]) -> str:
+        return " > ".join(METHOD_NAMES.get(algo, algo).split(" (")[0] for algo in order)
+
+    for entry in result:
+        low, high = entry["runs"]
+        rank = f"{entry['ours_rank'][0]} / {entry['ours_rank'][1]} of {len(entry['here'])}" if entry["ours_rank"] else "-"
+        lines.append(
+            f"| {entry['env']} | {entry['budget']:,} | {low if low == high else f'{low}-{high}'} | {names(entry['here'])} | "
+            f"{names(entry['paper'])} | {rank} | {entry['kendall_tau']:.2f} |"
+        )
+    (out / "order.md").write_text("\n".join(lines) + "\n")
+
+
 def paired_runs(
     records: list[dict[str, Any]], references: list[dict[str, Any]], reference_variant: str = "default"
 ) -> dict[tuple[str, int, str, str], list[tuple[int, float, float]]]:
@@ -364,6 +419,7 @@ def report(args: argparse.Namespace) -> None:
     write_seed_table(records, out)
     write_iqm(records, out)
     write_improvement(records, out)
+    write_order(records, out)
     write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
