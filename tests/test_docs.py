@@ -73,7 +73,7 @@ def test_summary_rows_are_the_committed_results():
                 for heading, rows in seed_sections(match.group("folder")).items()
                 if heading.startswith(f"{task}, ")
                 for position, row in enumerate(rows, 1)
-                if row[4:7] == [mean, iqm, paper]
+                if row[-3:] == [mean, iqm, paper]  # the last three columns, whatever the number of seeds
             ]
             where = f"{page.relative_to(ROOT)}: {match.group(0)}"
             assert quoted, f"{where} is in no row of results/{match.group('folder')}/seeds.md"
