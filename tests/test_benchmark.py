@@ -410,6 +410,46 @@ def test_order_sets_the_methods_by_mean_beside_the_papers_order(tmp_path):
     assert row in table
 
 
+def test_diagnostics_count_what_each_update_of_ours_did(tmp_path):
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    cases = ["trpo", "trpo", "constrained", "recovery", "no_reward", "constrained", "trpo"]
+    nus = [0.0, 0.0, 1.5, float("nan"), float("nan"), 0.0, 0.0]
+    mmd = [0.5, 0.3, 0.2, 0.25, 0.1, 0.08, 0.06]
+    ours = _record("softcon", "Hopper-v5", 1, 1234.4)
+    folder = tmp_path / "runs" / ours["run_id"]
+    folder.mkdir(parents=True)
+    with open(folder / "train.log", "w") as stream:
+        logger = Logger(str(folder), [HumanOutputFormat(stream)])
+        for update, (case, nu, value) in enumerate(zip(cases, nus, mmd, strict=True), start=1):
+            logger.record("time/total_timesteps", 1024 * update)
+            logger.record("train/mmd2", value)
+            logger.record("train/tolerance", 0.1 - 0.01 * update)
+            logger.record("train/step_case", case, exclude="tensorboard")
+            if nu == nu:  # the dual is not solved on recovery steps: nu is not logged
+                logger.record("train/lagrange_nu", nu)
+            logger.dump(1024 * update)
+        logger.close()
+    others = [
+        _record("softcon", "Hopper-v5", 0, 900.0),  # no train.log: left out
+        _record("pretrain", "Hopper-v5", 1, 1000.0),  # not ours
+        _record("softcon", "Hopper-v5", 1, 5.0, variant="other"),  # not the default variant
+    ]
+    reporting.write_diagnostics([*others, ours], tmp_path)
+    (entry,) = json.loads((tmp_path / "diagnostics.json").read_text())
+    assert (entry["env"], entry["seed"], entry["updates"]) == ("Hopper-v5", 1, len(cases))
+    assert entry["step_cases"] == {case: cases.count(case) for case in set(cases)}
+    logged_nu = [nu for nu in nus if nu == nu]
+    assert entry["constraint_active_fraction"] == pytest.approx(sum(nu > 0 for nu in logged_nu) / len(logged_nu))
+    assert entry["first_mmd2"] == pytest.approx(0.5) and entry["last_mmd2"] == pytest.approx(0.06)
+    assert entry["last_tolerance"] == pytest.approx(0.1 - 0.01 * len(cases))
+    row = "| Hopper-v5 | 1,000 | 1 | 1234 | 7 | 3 | 2 | 1 | 1 | 20% | 0.5 / 0.06 | 0.03 |"
+    assert row in (tmp_path / "diagnostics.md").read_text()
+    # no run of ours with a log: nothing is written
+    reporting.write_diagnostics(others, tmp_path / "none")
+    assert not (tmp_path / "none").exists()
+
+
 def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_path, capsys):
     reference_values = {0: 100.0, 1: 200.0, 2: 300.0}
     variant_values = {0: 150.0, 2: 250.0, 5: 999.0}  # seed 1 missing, seed 5 has no reference

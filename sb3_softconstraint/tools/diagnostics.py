@@ -90,6 +90,9 @@ def summarise(log: Path) -> dict[str, Any]:
     def values(key: str) -> list[float]:
         return [float(row[key]) for row in rows if row.get(key) not in (None, "")]
 
+    def mean(logged: list[float]) -> float | None:
+        return float(np.mean(logged)) if logged else None
+
     nu = values("train/lagrange_nu")
     shrinks = values("train/line_search_shrinks")
     accepted = values("train/is_line_search_success")
@@ -104,8 +107,8 @@ def summarise(log: Path) -> dict[str, Any]:
         # nu > 0: the linearised MMD^2 constraint is active at the step's optimum; of the updates that solved the
         # dual (SoftConstraintTRPO, batches with reward)
         "constraint_active_fraction": float(np.mean([n > 0 for n in nu])) if nu else None,
-        "mean_kl": float(np.mean(values("train/kl_divergence_loss"))) if rows else None,
-        "mean_cost_explained_variance": float(np.mean(values("train/cost_explained_variance"))) if rows else None,
+        "mean_kl": mean(values("train/kl_divergence_loss")),
+        "mean_cost_explained_variance": mean(values("train/cost_explained_variance")),
         "first_mmd2": mmd[0] if mmd else None,
         "last_mmd2": mmd[-1] if mmd else None,
         "last_tolerance": tolerance[-1] if tolerance else None,

@@ -4,7 +4,8 @@
 the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), ``iqm.md`` / ``iqm.json``
 (rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)),
 ``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
-the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau) and one
+the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau), ``diagnostics.md`` /
+``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``) and one
 learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
 grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
 docs equal to the ``seeds.md`` they come from.
@@ -292,6 +293,59 @@ def write_order(records: list[dict[str, Any]], out: Path) -> None:
     (out / "order.md").write_text("\n".join(lines) + "\n")
 
 
+def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
+    """``diagnostics.md`` / ``diagnostics.json``: for each run of ours (the default variant) whose folder holds its
+    ``train.log``, what its updates did (``sb3-softcon diagnostics --summary``): how many took the plain TRPO step,
+    the constrained step, the recovery step or found no reward in the batch, how often the MMD^2 constraint was
+    active at the step's optimum, and the batch's MMD^2 against the demos at the first and last update beside the
+    tolerance at the end. Nothing is written when no such run exists."""
+    from sb3_softconstraint.tools.diagnostics import summarise
+
+    result = []
+    for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), int(r["seed"]))):
+        if record["algo"] != OURS or record["variant"] != "default":
+            continue
+        log = (folders or {}).get(record["run_id"], out / "runs" / record["run_id"]) / "train.log"
+        if not log.is_file():
+            continue
+        summary = summarise(log)
+        if not summary["updates"]:
+            continue
+        summary["log"] = str(log.relative_to(out)) if log.is_relative_to(out) else log.name
+        result.append({"env": record["env"], "budget": int(record["budget"]), "seed": int(record["seed"]),
+                       "final_mean": float(record["final_mean"]), **summary})  # fmt: skip
+    if not result:
+        return
+    (out / "diagnostics.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "What the updates of ours did (`sb3-softcon diagnostics --summary` of each run's `train.log`): how many took "
+        "the plain TRPO step (no point of the trust region violates the linearised MMD^2 constraint), the "
+        "constrained step (the constraint cuts the trust region; its optimum may still be the TRPO step), the "
+        "recovery step (no point of the trust region satisfies the constraint) and the no-reward rule's step (a "
+        "batch without sparse reward); the share of the updates with the constraint active at the optimum "
+        "(nu > 0); the batch's MMD^2 against the demos at the first and the last update, and the tolerance d_k at "
+        "the end.",
+        "",
+        "| task | steps | seed | return | updates | TRPO | constrained | recovery | no reward | constraint active "
+        "| MMD^2 first / last | d_k at end |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def number(value: float | None, digits: int = 3) -> str:
+        return "-" if value is None else f"{value:.{digits}g}"
+
+    for entry in result:
+        cases = entry["step_cases"]
+        active = entry["constraint_active_fraction"]
+        lines.append(
+            f"| {entry['env']} | {entry['budget']:,} | {entry['seed']} | {entry['final_mean']:.0f} | {entry['updates']} | "
+            + " | ".join(str(cases.get(case, 0)) for case in ("trpo", "constrained", "recovery", "no_reward"))
+            + f" | {'-' if active is None else f'{100 * active:.0f}%'} | {number(entry['first_mmd2'])} / "
+            f"{number(entry['last_mmd2'])} | {number(entry['last_tolerance'])} |"
+        )
+    (out / "diagnostics.md").write_text("\n".join(lines) + "\n")
+
+
 def paired_runs(
     records: list[dict[str, Any]], references: list[dict[str, Any]], reference_variant: str = "default"
 ) -> dict[tuple[str, int, str, str], list[tuple[int, float, float]]]:
@@ -420,6 +474,7 @@ def report(args: argparse.Namespace) -> None:
     write_iqm(records, out)
     write_improvement(records, out)
     write_order(records, out)
+    write_diagnostics(records, out, folders)
     write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
