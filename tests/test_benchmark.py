@@ -450,6 +450,32 @@ def test_diagnostics_count_what_each_update_of_ours_did(tmp_path):
     assert not (tmp_path / "none").exists()
 
 
+def test_peaks_set_each_runs_best_evaluation_beside_its_final_return(tmp_path):
+    rng = np.random.default_rng(1)
+    curves = {("pofd", 0): [10.0, 900.0, 300.0], ("pofd", 1): [50.0, 60.0, 700.0], ("mmd_il", 0): [5.0, 6.0, 7.0]}
+    records, steps = [], np.array([100, 200, 300])
+    for (algo, seed), curve in curves.items():
+        record = _record(algo, "Hopper-v5", seed, curve[-1] - 1.0)
+        spec = RunSpec(algo, "Hopper-v5", seed, 1000)
+        folder = zoo_run_folder(tmp_path / "runs" / spec.run_id, spec)
+        folder.mkdir(parents=True)
+        noise = rng.normal(size=(3, 4))  # per-episode returns whose means are the curve
+        results = np.array(curve)[:, None] + noise - noise.mean(axis=1, keepdims=True)
+        np.savez(folder / "evaluations.npz", timesteps=steps, results=results)
+        records.append(record)
+    records.append(_record("ppo", "Hopper-v5", 0, 3.0))  # no evaluations.npz: left out
+    reporting.write_peaks(records, tmp_path)
+    entries = {(e["algo"], e["seed"]): e for e in json.loads((tmp_path / "peaks.json").read_text())}
+    assert set(entries) == set(curves)
+    for key, curve in curves.items():
+        best = int(np.argmax(curve))
+        assert entries[key]["best_eval"] == pytest.approx(curve[best]) and entries[key]["best_step"] == steps[best]
+        assert entries[key]["eval_episodes"] == 4
+    table = (tmp_path / "peaks.md").read_text()
+    assert "| Hopper-v5 | 1,000 | POfD | 800 (2) | 499 | s0: 900 (0k), s1: 700 (0k) |" in table
+    assert table.index("| POfD |") < table.index("| MMD-IL |")  # ordered by the best evaluation
+
+
 def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_path, capsys):
     reference_values = {0: 100.0, 1: 200.0, 2: 300.0}
     variant_values = {0: 150.0, 2: 250.0, 5: 999.0}  # seed 1 missing, seed 5 has no reference

@@ -5,7 +5,8 @@ the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), `
 (rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)),
 ``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
 the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau), ``diagnostics.md`` /
-``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``) and one
+``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``), ``peaks.md`` / ``peaks.json``
+(each run's best in-training evaluation beside its final return) and one
 learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
 grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
 docs equal to the ``seeds.md`` they come from.
@@ -438,6 +439,54 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
         plt.close(figure)
 
 
+def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
+    """``peaks.md`` / ``peaks.json``: per task and method of the default variant, the best in-training evaluation
+    of each run (the zoo's ``evaluations.npz``: mean over its episodes, and the step it came at) beside the final
+    policy's return, so that a method that reaches a level and falls back is told from one that never reaches it.
+    Runs without ``evaluations.npz`` are left out; nothing is written when none has one."""
+    result = []
+    for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
+        if record["variant"] != "default":
+            continue
+        spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
+        path = zoo_run_folder((folders or {}).get(spec.run_id, out / "runs" / spec.run_id), spec) / "evaluations.npz"
+        if not path.exists():
+            continue
+        data = np.load(path)
+        curve = data["results"].mean(axis=1)
+        best = int(np.argmax(curve))
+        result.append({"env": spec.env, "budget": int(spec.budget), "algo": spec.algo, "seed": int(spec.seed),
+                       "final_mean": float(record["final_mean"]), "best_eval": float(curve[best]),
+                       "best_step": int(data["timesteps"][best]), "eval_episodes": int(data["results"].shape[1])})  # fmt: skip
+    if not result:
+        return
+    (out / "peaks.json").write_text(json.dumps(result, indent=2) + "\n")
+    episodes = sorted({entry["eval_episodes"] for entry in result})
+    lines = [
+        "The best in-training evaluation of each run (the zoo's periodic evaluation, mean over "
+        f"{' or '.join(map(str, episodes))} episodes of the dense reward, with the step it came at) beside the final "
+        "policy's return (50 episodes): a method whose best lies well above its final return reached that level and "
+        "did not keep it. The best is the largest of a run's noisy estimates, so it lies above the level the policy "
+        "held at that step.",
+        "",
+        "| task | steps | method | best in training, mean (runs) | final, mean | best (step) per seed |",
+        "|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
+    for entry in result:
+        groups.setdefault((entry["env"], entry["budget"], entry["algo"]), []).append(entry)
+    best = {key: float(np.mean([run["best_eval"] for run in runs])) for key, runs in groups.items()}
+    for key in sorted(groups, key=lambda key: (key[:2], -best[key])):
+        env, budget, algo = key
+        runs = groups[key]
+        seeds = ", ".join(f"s{r['seed']}: {r['best_eval']:.0f} ({r['best_step'] / 1000:.0f}k)" for r in runs)
+        final = np.mean([run["final_mean"] for run in runs])
+        lines.append(
+            f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {best[key]:.0f} ({len(runs)}) | {final:.0f} | {seeds} |"
+        )
+    (out / "peaks.md").write_text("\n".join(lines) + "\n")
+
+
 def storage_records(url: str, study: str) -> tuple[list[dict[str, Any]], dict[str, Path]]:
     """The finished runs of a grid's study and the folders their workers recorded (those this machine can read)."""
     from sb3_softconstraint.tools.benchmark.grid import Grid
@@ -475,6 +524,7 @@ def report(args: argparse.Namespace) -> None:
     write_improvement(records, out)
     write_order(records, out)
     write_diagnostics(records, out, folders)
+    write_peaks(records, out, folders)
     write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
