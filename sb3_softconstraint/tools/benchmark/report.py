@@ -294,6 +294,11 @@ def write_order(records: list[dict[str, Any]], out: Path) -> None:
     (out / "order.md").write_text("\n".join(lines) + "\n")
 
 
+def _run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path:
+    """A run's folder: the one its worker recorded (``folders[run_id]``), else ``<out>/runs/<run id>``."""
+    return (folders or {}).get(run_id, out / "runs" / run_id)
+
+
 def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``diagnostics.md`` / ``diagnostics.json``: for each run of ours (the default variant) whose folder holds its
     ``train.log``, what its updates did (``sb3-softcon diagnostics --summary``): how many took the plain TRPO step,
@@ -306,7 +311,7 @@ def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[st
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), int(r["seed"]))):
         if record["algo"] != OURS or record["variant"] != "default":
             continue
-        log = (folders or {}).get(record["run_id"], out / "runs" / record["run_id"]) / "train.log"
+        log = _run_folder(record["run_id"], out, folders) / "train.log"
         if not log.is_file():
             continue
         summary = summarise(log)
@@ -417,8 +422,7 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
             if record["env"] != env:
                 continue
             spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
-            folder = (folders or {}).get(spec.run_id, out / "runs" / spec.run_id)
-            path = zoo_run_folder(folder, spec) / "evaluations.npz"
+            path = zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
             if path.exists():
                 data = np.load(path)
                 label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
@@ -449,7 +453,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
         if record["variant"] != "default":
             continue
         spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
-        path = zoo_run_folder((folders or {}).get(spec.run_id, out / "runs" / spec.run_id), spec) / "evaluations.npz"
+        path = zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
         if not path.exists():
             continue
         data = np.load(path)
