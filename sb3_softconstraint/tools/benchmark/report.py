@@ -299,6 +299,11 @@ def _run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path
     return (folders or {}).get(run_id, out / "runs" / run_id)
 
 
+def _evaluations(spec: RunSpec, out: Path, folders: dict[str, Path] | None) -> Path:
+    """Where the zoo wrote a run's periodic evaluations (``evaluations.npz``) inside its run folder."""
+    return zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
+
+
 def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``diagnostics.md`` / ``diagnostics.json``: for each run of ours (the default variant) whose folder holds its
     ``train.log``, what its updates did (``sb3-softcon diagnostics --summary``): how many took the plain TRPO step,
@@ -422,7 +427,7 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
             if record["env"] != env:
                 continue
             spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
-            path = zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
+            path = _evaluations(spec, out, folders)
             if path.exists():
                 data = np.load(path)
                 label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
@@ -453,7 +458,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
         if record["variant"] != "default":
             continue
         spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
-        path = zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
+        path = _evaluations(spec, out, folders)
         if not path.exists():
             continue
         data = np.load(path)
