@@ -299,9 +299,11 @@ def _run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path
     return (folders or {}).get(run_id, out / "runs" / run_id)
 
 
-def _evaluations(spec: RunSpec, out: Path, folders: dict[str, Path] | None) -> Path:
-    """Where the zoo wrote a run's periodic evaluations (``evaluations.npz``) inside its run folder."""
-    return zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
+def _evaluations(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
+    """A run record's spec and where the zoo wrote its periodic evaluations (``evaluations.npz``) inside its run
+    folder."""
+    spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
+    return spec, zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
 
 
 def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
@@ -426,8 +428,7 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
         for record in records:
             if record["env"] != env:
                 continue
-            spec = RunSpec(record["algo"], env, record["seed"], record["budget"], record["variant"])
-            path = _evaluations(spec, out, folders)
+            spec, path = _evaluations(record, out, folders)
             if path.exists():
                 data = np.load(path)
                 label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
@@ -457,8 +458,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
             continue
-        spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
-        path = _evaluations(spec, out, folders)
+        spec, path = _evaluations(record, out, folders)
         if not path.exists():
             continue
         data = np.load(path)
