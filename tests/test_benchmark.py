@@ -476,6 +476,49 @@ def test_peaks_set_each_runs_best_evaluation_beside_its_final_return(tmp_path):
     assert table.index("| POfD |") < table.index("| MMD-IL |")  # ordered by the best evaluation
 
 
+def test_distance_averages_each_runs_last_tenth_of_mmd2_and_orders_the_methods_by_it(tmp_path):
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    rng = np.random.default_rng(2)
+
+    def values(low: int, high: int, scale: float, count: int) -> list[float]:
+        return list(rng.integers(low, high, count) * scale)  # three significant digits: the stdout log keeps them all
+
+    series = {("penalty", 0): values(100, 500, 1e-3, 25), ("penalty", 1): values(100, 500, 1e-3, 25),
+              ("softcon", 0): values(500, 999, 1e-3, 9), ("mmd_il", 3): values(100, 999, 1e-5, 40)}  # fmt: skip
+    records = []
+    for (algo, seed), values in series.items():
+        record = _record(algo, "Hopper-v5", seed, 100.0 * (seed + 1))
+        folder = tmp_path / "runs" / record["run_id"]
+        folder.mkdir(parents=True)
+        with open(folder / "train.log", "w") as stream:
+            logger = Logger(str(folder), [HumanOutputFormat(stream)])
+            for update, value in enumerate(values, start=1):
+                logger.record("time/total_timesteps", 1024 * update)
+                logger.record("train/mmd2", float(value))
+                logger.record("train/kernel_bandwidth", 2.5)
+                logger.dump(1024 * update)
+                logger.record("eval/mean_reward", 1.0)  # an evaluation dump between updates carries no update
+                logger.dump(1024 * update)
+            logger.close()
+        records.append(record)
+    others = [_record("pofd", "Hopper-v5", 0, 7.0), _record("softcon", "Hopper-v5", 1, 5.0, variant="other")]
+    reporting.write_distance([*records, *others], tmp_path)
+    entries = {(e["algo"], e["seed"]): e for e in json.loads((tmp_path / "distance.json").read_text())}
+    assert set(entries) == set(series)  # no train.log, or not the default variant: left out
+    for key, values in series.items():
+        tenth = max(1, len(values) // 10)  # 2, 2, 1 and 4 updates
+        assert entries[key]["last_updates"] == tenth
+        assert entries[key]["last_mmd2"] == pytest.approx(sum(values[-tenth:]) / tenth)
+        assert entries[key]["kernel_bandwidth"] == [2.5]
+    table = (tmp_path / "distance.md").read_text()
+    penalty = (entries["penalty", 0]["last_mmd2"] + entries["penalty", 1]["last_mmd2"]) / 2
+    assert f"| Hopper-v5 | 1,000 | Penalty | {penalty:.3g} (2) | 150 |" in table
+    assert table.index("| MMD-IL |") < table.index("| Penalty |") < table.index("| Ours (SoftConstraintTRPO) |")
+    reporting.write_distance(others, tmp_path / "none")
+    assert not (tmp_path / "none").exists()
+
+
 def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_path, capsys):
     reference_values = {0: 100.0, 1: 200.0, 2: 300.0}
     variant_values = {0: 150.0, 2: 250.0, 5: 999.0}  # seed 1 missing, seed 5 has no reference

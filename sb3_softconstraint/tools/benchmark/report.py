@@ -6,8 +6,8 @@ the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), `
 ``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
 the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau), ``diagnostics.md`` /
 ``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``), ``peaks.md`` / ``peaks.json``
-(each run's best in-training evaluation beside its final return) and one
-learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
+(each run's best in-training evaluation beside its final return), ``distance.md`` / ``distance.json`` (how far the
+batches of the methods that log MMD^2 ended from the demos) and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
 grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
 docs equal to the ``seeds.md`` they come from.
 """
@@ -496,6 +496,57 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
     (out / "peaks.md").write_text("\n".join(lines) + "\n")
 
 
+def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
+    """``distance.md`` / ``distance.json``: per task and method of the default variant, how far the policy's batches
+    ended from the demonstrations, for the methods that log it (``train/mmd2`` in the run's ``train.log``: ours,
+    Penalty, Penalty + Ann., MMD-IL): the batch MMD^2 against the demos averaged over the last tenth of the updates
+    beside the final return, with the kernel bandwidth the runs measured it with (MMD^2 values compare only under
+    one bandwidth). Nothing is written when no run logs it."""
+    from sb3_softconstraint.tools.diagnostics import read_updates
+
+    result = []
+    for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
+        if record["variant"] != "default":
+            continue
+        log = _run_folder(record["run_id"], out, folders) / "train.log"
+        updates = read_updates(log) if log.is_file() else []
+        if not updates:
+            continue
+        tail = updates[-max(1, len(updates) // 10) :]
+        bandwidths = sorted({float(row["train/kernel_bandwidth"]) for row in tail if row.get("train/kernel_bandwidth")})
+        result.append({"env": record["env"], "budget": int(record["budget"]), "algo": record["algo"],
+                       "seed": int(record["seed"]), "final_mean": float(record["final_mean"]),
+                       "last_mmd2": float(np.mean([float(row["train/mmd2"]) for row in tail])),
+                       "last_updates": len(tail), "kernel_bandwidth": bandwidths})  # fmt: skip
+    if not result:
+        return
+    (out / "distance.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "How far each method's policy ended from the demonstrations: the batch MMD^2 against the demos (logged at each "
+        "update by the methods that use it), averaged over the last tenth of a run's updates, beside the final "
+        "return (50 episodes); the kernel bandwidth is the one the runs measured the MMD^2 with. Ordered by the "
+        "distance.",
+        "",
+        "| task | steps | method | MMD^2 at the end, mean (runs) | final, mean | MMD^2 at the end per seed | bandwidth |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
+    for entry in result:
+        groups.setdefault((entry["env"], entry["budget"], entry["algo"]), []).append(entry)
+    distance = {key: float(np.mean([run["last_mmd2"] for run in runs])) for key, runs in groups.items()}
+    for key in sorted(groups, key=lambda key: (key[:2], distance[key])):
+        env, budget, algo = key
+        runs = groups[key]
+        seeds = ", ".join(f"s{run['seed']}: {run['last_mmd2']:.3g}" for run in runs)
+        final = np.mean([run["final_mean"] for run in runs])
+        bandwidths = ", ".join(f"{value:.3g}" for value in sorted({b for run in runs for b in run["kernel_bandwidth"]})) or "-"
+        lines.append(
+            f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {distance[key]:.3g} ({len(runs)}) | {final:.0f} "
+            f"| {seeds} | {bandwidths} |"
+        )
+    (out / "distance.md").write_text("\n".join(lines) + "\n")
+
+
 def storage_records(url: str, study: str) -> tuple[list[dict[str, Any]], dict[str, Path]]:
     """The finished runs of a grid's study and the folders their workers recorded (those this machine can read)."""
     from sb3_softconstraint.tools.benchmark.grid import Grid
@@ -534,6 +585,7 @@ def report(args: argparse.Namespace) -> None:
     write_order(records, out)
     write_diagnostics(records, out, folders)
     write_peaks(records, out, folders)
+    write_distance(records, out, folders)
     write_curves(records, out, folders)
     print((out / "table.md").read_text())
 
