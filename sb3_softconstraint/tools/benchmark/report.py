@@ -449,6 +449,14 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
         plt.close(figure)
 
 
+def _by_method(entries: list[dict[str, Any]]) -> dict[tuple[str, int, str], list[dict[str, Any]]]:
+    """Per-run entries grouped by (task, budget, algorithm), in their order."""
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
+    for entry in entries:
+        groups.setdefault((entry["env"], entry["budget"], entry["algo"]), []).append(entry)
+    return groups
+
+
 def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``peaks.md`` / ``peaks.json``: per task and method of the default variant, the best in-training evaluation
     of each run (the zoo's ``evaluations.npz``: mean over its episodes, and the step it came at) beside the final
@@ -481,9 +489,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
         "| task | steps | method | best in training, mean (runs) | final, mean | best (step) per seed |",
         "|---|---|---|---|---|---|",
     ]
-    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
-    for entry in result:
-        groups.setdefault((entry["env"], entry["budget"], entry["algo"]), []).append(entry)
+    groups = _by_method(result)
     best = {key: float(np.mean([run["best_eval"] for run in runs])) for key, runs in groups.items()}
     for key in sorted(groups, key=lambda key: (key[:2], -best[key])):
         env, budget, algo = key
@@ -530,9 +536,7 @@ def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, 
         "| task | steps | method | MMD^2 at the end, mean (runs) | final, mean | MMD^2 at the end per seed | bandwidth |",
         "|---|---|---|---|---|---|---|",
     ]
-    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
-    for entry in result:
-        groups.setdefault((entry["env"], entry["budget"], entry["algo"]), []).append(entry)
+    groups = _by_method(result)
     distance = {key: float(np.mean([run["last_mmd2"] for run in runs])) for key, runs in groups.items()}
     for key in sorted(groups, key=lambda key: (key[:2], distance[key])):
         env, budget, algo = key
