@@ -7,9 +7,9 @@ the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), `
 the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau), ``diagnostics.md`` /
 ``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``), ``peaks.md`` / ``peaks.json``
 (each run's best in-training evaluation beside its final return), ``distance.md`` / ``distance.json`` (how far the
-batches of the methods that log MMD^2 ended from the demos) and one learning-curve PNG per task from the zoo's ``evaluations.npz``. ``compare`` sets the runs of a
-grid's variants beside a reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the
-docs equal to the ``seeds.md`` they come from.
+batches of the methods that log MMD^2 ended from the demos) and one learning-curve PNG per task from the zoo's
+``evaluations.npz``. ``compare`` sets the runs of a grid's variants beside a reference grid's runs of the same seeds.
+``tables`` keeps the result tables quoted in the docs equal to the ``seeds.md`` they come from.
 """
 
 import argparse
