@@ -481,11 +481,11 @@ def test_distance_averages_each_runs_last_tenth_of_mmd2_and_orders_the_methods_b
 
     rng = np.random.default_rng(2)
 
-    def values(low: int, high: int, scale: float, count: int) -> list[float]:
+    def logged(low: int, high: int, scale: float, count: int) -> list[float]:
         return list(rng.integers(low, high, count) * scale)  # three significant digits: the stdout log keeps them all
 
-    series = {("penalty", 0): values(100, 500, 1e-3, 25), ("penalty", 1): values(100, 500, 1e-3, 25),
-              ("softcon", 0): values(500, 999, 1e-3, 9), ("mmd_il", 3): values(100, 999, 1e-5, 40)}  # fmt: skip
+    series = {("penalty", 0): logged(100, 500, 1e-3, 25), ("penalty", 1): logged(100, 500, 1e-3, 25),
+              ("softcon", 0): logged(500, 999, 1e-3, 9), ("mmd_il", 3): logged(100, 999, 1e-5, 40)}  # fmt: skip
     records = []
     for (algo, seed), values in series.items():
         record = _record(algo, "Hopper-v5", seed, 100.0 * (seed + 1))

@@ -299,6 +299,12 @@ def _run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path
     return (folders or {}).get(run_id, out / "runs" / run_id)
 
 
+def _train_log(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> Path | None:
+    """A run's stdout log (``train.log`` in its run folder), or None where the folder holds none."""
+    log = _run_folder(record["run_id"], out, folders) / "train.log"
+    return log if log.is_file() else None
+
+
 def _evaluations(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
     """A run record's spec and where the zoo wrote its periodic evaluations (``evaluations.npz``) inside its run
     folder."""
@@ -318,8 +324,8 @@ def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[st
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), int(r["seed"]))):
         if record["algo"] != OURS or record["variant"] != "default":
             continue
-        log = _run_folder(record["run_id"], out, folders) / "train.log"
-        if not log.is_file():
+        log = _train_log(record, out, folders)
+        if log is None:
             continue
         summary = summarise(log)
         if not summary["updates"]:
@@ -514,8 +520,8 @@ def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, 
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
             continue
-        log = _run_folder(record["run_id"], out, folders) / "train.log"
-        updates = read_updates(log) if log.is_file() else []
+        log = _train_log(record, out, folders)
+        updates = read_updates(log) if log else []
         if not updates:
             continue
         tail = updates[-max(1, len(updates) // 10) :]
