@@ -269,7 +269,9 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
             if seed == 2:
                 record["versions"] = {"mujoco": "9.9.9", "torch": "0.0"}
             (folder / "final_eval.json").write_text(json.dumps(record))
-            np.savez(run_folder / "evaluations.npz", timesteps=np.array([500, 1000]), results=rng.normal(size=(2, 3)))
+            # the keys the zoo's EvalCallback writes
+            steps, results, lengths = np.array([500, 1000]), rng.normal(size=(2, 3)), np.ones((2, 3))
+            np.savez(run_folder / "evaluations.npz", timesteps=steps, results=results, ep_lengths=lengths)
     report(argparse.Namespace(out=str(tmp_path)))
     table = (tmp_path / "table.md").read_text()
     assert "9331.40 +- 5.95" in table and "302.77 +- 37.09" in table  # the paper's Table 1 numbers
@@ -453,6 +455,7 @@ def test_diagnostics_count_what_each_update_of_ours_did(tmp_path):
 def test_peaks_set_each_runs_best_evaluation_beside_its_final_return(tmp_path):
     rng = np.random.default_rng(1)
     curves = {("pofd", 0): [10.0, 900.0, 300.0], ("pofd", 1): [50.0, 60.0, 700.0], ("mmd_il", 0): [5.0, 6.0, 7.0]}
+    lengths = {("pofd", 0): [20, 400, 30], ("pofd", 1): [25, 35, 1000], ("mmd_il", 0): [8, 9, 6]}
     records, steps = [], np.array([100, 200, 300])
     for (algo, seed), curve in curves.items():
         record = _record(algo, "Hopper-v5", seed, curve[-1] - 1.0)
@@ -461,7 +464,9 @@ def test_peaks_set_each_runs_best_evaluation_beside_its_final_return(tmp_path):
         folder.mkdir(parents=True)
         noise = rng.normal(size=(3, 4))  # per-episode returns whose means are the curve
         results = np.array(curve)[:, None] + noise - noise.mean(axis=1, keepdims=True)
-        np.savez(folder / "evaluations.npz", timesteps=steps, results=results)
+        episode_lengths = np.repeat(np.array(lengths[algo, seed])[:, None], 4, axis=1)
+        episode_lengths[:, 0] += 2  # per-episode lengths whose means are the length plus 0.5
+        np.savez(folder / "evaluations.npz", timesteps=steps, results=results, ep_lengths=episode_lengths)
         records.append(record)
     records.append(_record("ppo", "Hopper-v5", 0, 3.0))  # no evaluations.npz: left out
     reporting.write_peaks(records, tmp_path)
@@ -471,8 +476,11 @@ def test_peaks_set_each_runs_best_evaluation_beside_its_final_return(tmp_path):
         best = int(np.argmax(curve))
         assert entries[key]["best_eval"] == pytest.approx(curve[best]) and entries[key]["best_step"] == steps[best]
         assert entries[key]["eval_episodes"] == 4
+        assert entries[key]["best_length"] == pytest.approx(lengths[key][best] + 0.5)
+        assert entries[key]["last_length"] == pytest.approx(lengths[key][-1] + 0.5)
     table = (tmp_path / "peaks.md").read_text()
-    assert "| Hopper-v5 | 1,000 | POfD | 800 (2) | 499 | s0: 900 (0k), s1: 700 (0k) |" in table
+    # POfD's lengths at its runs' best evaluations: 400.5 and 1000.5; at their last: 30.5 and 1000.5
+    assert "| Hopper-v5 | 1,000 | POfD | 800 (2) | 499 | s0: 900 (0k), s1: 700 (0k) | 700 / 516 |" in table
     assert table.index("| POfD |") < table.index("| MMD-IL |")  # ordered by the best evaluation
 
 

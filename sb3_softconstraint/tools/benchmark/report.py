@@ -466,8 +466,10 @@ def _by_method(entries: list[dict[str, Any]]) -> dict[tuple[str, int, str], list
 def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``peaks.md`` / ``peaks.json``: per task and method of the default variant, the best in-training evaluation
     of each run (the zoo's ``evaluations.npz``: mean over its episodes, and the step it came at) beside the final
-    policy's return, so that a method that reaches a level and falls back is told from one that never reaches it.
-    Runs without ``evaluations.npz`` are left out; nothing is written when none has one."""
+    policy's return, so that a method that reaches a level and falls back is told from one that never reaches it,
+    and the mean episode length at that evaluation and at the last one, so that on a task that terminates a policy
+    that falls early is told from one that stands still. Runs without ``evaluations.npz`` are left out; nothing is
+    written when none has one."""
     result = []
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
@@ -477,10 +479,12 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
             continue
         data = np.load(path)
         curve = data["results"].mean(axis=1)
+        lengths = data["ep_lengths"].mean(axis=1)
         best = int(np.argmax(curve))
         result.append({"env": spec.env, "budget": int(spec.budget), "algo": spec.algo, "seed": int(spec.seed),
                        "final_mean": float(record["final_mean"]), "best_eval": float(curve[best]),
-                       "best_step": int(data["timesteps"][best]), "eval_episodes": int(data["results"].shape[1])})  # fmt: skip
+                       "best_step": int(data["timesteps"][best]), "eval_episodes": int(data["results"].shape[1]),
+                       "best_length": float(lengths[best]), "last_length": float(lengths[-1])})  # fmt: skip
     if not result:
         return
     (out / "peaks.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -490,10 +494,12 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
         f"{' or '.join(map(str, episodes))} episodes of the dense reward, with the step it came at) beside the final "
         "policy's return (50 episodes): a method whose best lies well above its final return reached that level and "
         "did not keep it. The best is the largest of a run's noisy estimates, so it lies above the level the policy "
-        "held at that step.",
+        "held at that step. The episode lengths are those of the best and of the last in-training evaluation, "
+        "averaged over the runs.",
         "",
-        "| task | steps | method | best in training, mean (runs) | final, mean | best (step) per seed |",
-        "|---|---|---|---|---|---|",
+        "| task | steps | method | best in training, mean (runs) | final, mean | best (step) per seed "
+        "| episode length at best / last |",
+        "|---|---|---|---|---|---|---|",
     ]
     groups = _by_method(result)
     best = {key: float(np.mean([run["best_eval"] for run in runs])) for key, runs in groups.items()}
@@ -502,8 +508,10 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
         runs = groups[key]
         seeds = ", ".join(f"s{r['seed']}: {r['best_eval']:.0f} ({r['best_step'] / 1000:.0f}k)" for r in runs)
         final = np.mean([run["final_mean"] for run in runs])
+        length = " / ".join(f"{np.mean([run[f'{when}_length'] for run in runs]):.0f}" for when in ("best", "last"))
         lines.append(
-            f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {best[key]:.0f} ({len(runs)}) | {final:.0f} | {seeds} |"
+            f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {best[key]:.0f} ({len(runs)}) | {final:.0f} | {seeds} "
+            f"| {length} |"
         )
     (out / "peaks.md").write_text("\n".join(lines) + "\n")
 

@@ -47,7 +47,8 @@ def main(argv: list[str]) -> None:
             file.write(f"{rng.normal():.6f},{STEPS_PER_EPISODE},{time.time() - start:.6f}\n")
         print(f"|    time_elapsed    | {time.time() - start:.0f} |\n|    total_timesteps | {steps} |", flush=True)
     timesteps = np.arange(args.eval_freq, args.n + 1, args.eval_freq)
-    np.savez(folder / "evaluations.npz", timesteps=timesteps, results=rng.normal(size=(len(timesteps), 2)))
+    lengths = np.full((len(timesteps), 2), STEPS_PER_EPISODE)
+    np.savez(folder / "evaluations.npz", timesteps=timesteps, results=rng.normal(size=(len(timesteps), 2)), ep_lengths=lengths)
     returns = rng.normal(1000.0, 100.0, size=3).round(6)
     final = {"mean": float(returns.mean()), "std": float(returns.std()), "returns": returns.tolist(), "lengths": [1000] * 3}
     (folder / "standin_final.json").write_text(json.dumps(final))
