@@ -553,3 +553,43 @@ def test_compare_pairs_each_variant_with_the_reference_run_of_the_same_seed(tmp_
     with pytest.raises(SystemExit, match="--reference-variant"):
         benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"),
                         "--reference-variant", "missing"])  # fmt: skip
+
+
+def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_are_kept(tmp_path):
+    from stable_baselines3 import PPO
+
+    from sb3_softconstraint.envs import make_sparse_vec_env
+    from sb3_softconstraint.tools.benchmark.components import episode_components
+
+    env = make_sparse_vec_env("Hopper-v5", n_envs=1, seed=3)
+    model = PPO("MlpPolicy", env, n_steps=64, seed=0)
+    episodes = episode_components(model, env, 3)
+    assert len(episodes) == 3
+    for episode in episodes:
+        # the Monitor sums the rewards the task returned; the terms come from info, a separate record of them
+        assert set(episode["terms"]) == {"reward_forward", "reward_ctrl", "reward_survive"}
+        assert sum(episode["terms"].values()) == pytest.approx(episode["dense_return"], rel=1e-4, abs=1e-4)
+        assert 0 < episode["length"] < 1000 and episode["terminated"]  # an untrained hopper falls
+    # a grid with a model for one finished run and none for the other: the second is skipped, an earlier
+    # measurement of it is kept
+    out = tmp_path / "grid"
+    with_model, without_model = RunSpec("ppo", "Hopper-v5", 0, 64), RunSpec("ppo", "Hopper-v5", 1, 64)
+    for spec in (with_model, without_model):
+        folder = out / "runs" / spec.run_id
+        folder.mkdir(parents=True)
+        record = {"algo": spec.algo, "env": spec.env, "seed": spec.seed, "budget": spec.budget, "variant": "default",
+                  "run_id": spec.run_id, "final_mean": 0.0}  # fmt: skip
+        (folder / "final_eval.json").write_text(json.dumps(record))
+    zoo = zoo_run_folder(out / "runs" / with_model.run_id, with_model)
+    zoo.mkdir(parents=True)
+    model.save(zoo / "Hopper-v5.zip")
+    earlier = {"algo": "ppo", "env": "Hopper-v5", "seed": 1, "budget": 64, "variant": "default", "episodes": 2,
+               "dense_return": 5.0, "terms": {"reward_forward": 5.0}, "length": 9.0, "terminated": 1.0,
+               "x_position": 0.1}  # fmt: skip
+    (out / "components.json").write_text(json.dumps({without_model.run_id: earlier}))
+    benchmark_main(["components", "--out", str(out), "--episodes", "2"])
+    measured = json.loads((out / "components.json").read_text())
+    assert measured[without_model.run_id] == earlier
+    assert measured[with_model.run_id]["episodes"] == 2
+    table = (out / "components.md").read_text()
+    assert "### Hopper-v5, 64 steps" in table and "| PPO | 2 | " in table

@@ -9,6 +9,8 @@
     sb3-softcon benchmark run --envs Hopper-v5 --budget 1000000 --no-start-after 120 --out results/h
     # keep the tables quoted in the docs equal to the results they quote
     sb3-softcon benchmark tables --check
+    # what the final policies' dense returns are made of (needs the runs' models on this machine)
+    sb3-softcon benchmark components --out results/pilot --envs Hopper-v5
     # many machines: one database holds the queue; enqueue once, start workers anywhere, report from the database
     sb3-softcon benchmark run --envs Hopper-v5 --seeds 0 1 2 --storage postgresql+psycopg2://user@db/bench --study t1
     sb3-softcon benchmark worker --storage postgresql+psycopg2://user@db/bench --study t1 --out runs_here
@@ -19,13 +21,14 @@ Without ``--storage`` the grid's queue is ``<out>/grid.db`` (SQLite): one machin
 :mod:`~sb3_softconstraint.tools.benchmark.run` specifies and enqueues the grid and trains one run,
 :mod:`~sb3_softconstraint.tools.benchmark.grid` is the queue (an Optuna study),
 :mod:`~sb3_softconstraint.tools.benchmark.worker` works it off, :mod:`~sb3_softconstraint.tools.benchmark.status`
-says where it stands and :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it.
+says where it stands, :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it and
+:mod:`~sb3_softconstraint.tools.benchmark.components` splits the final returns into the task's reward terms.
 """
 
 import argparse
 
 from sb3_softconstraint.paper import TABLE1_ALGOS
-from sb3_softconstraint.tools.benchmark import grid, report, run, status, worker
+from sb3_softconstraint.tools.benchmark import components, grid, report, run, status, worker
 from sb3_softconstraint.zoo.registration import ALGORITHMS
 
 
@@ -102,9 +105,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     tables_parser.add_argument("files", nargs="*", help="Markdown files (default: README.md and docs/**/*.md here)")
     tables_parser.add_argument("--check", action="store_true", help="only fail if a table differs")
+    components_parser = commands.add_parser(
+        "components", help="the reward terms of the final policies' dense returns (writes components.md)"
+    )
+    components_parser.add_argument("--out", default="results/benchmark", help="the grid's folder")
+    components_parser.add_argument("--envs", nargs="+", default=None, help="only these tasks (default: every task)")
+    components_parser.add_argument("--episodes", type=int, default=10, help="deterministic episodes per run")
     args = parser.parse_args(argv)
     commands_run = {"run": run.run, "worker": worker.worker, "status": status.status, "report": report.report,
-                    "compare": report.compare, "tables": report.tables}  # fmt: skip
+                    "compare": report.compare, "tables": report.tables, "components": components.components}  # fmt: skip
     commands_run[args.command](args)
 
 

@@ -144,12 +144,9 @@ def zoo_run_folder(folder: Path, spec: RunSpec) -> Path:
     return folder / spec.algo / f"{spec.env}_1"
 
 
-def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[str, Any]:
-    """The final policy over ``n_episodes`` episodes of the exact (dense) reward, deterministic actions."""
-    if os.environ.get(STANDIN_ENV):
-        return json.loads((run_folder / "standin_final.json").read_text())
+def load_final_policy(spec: RunSpec, run_folder: Path) -> tuple[Any, Any]:
+    """A finished run's final model and its evaluation environment (seeded ``10_000 + seed``, statistics frozen)."""
     from rl_zoo3.utils import ALGOS
-    from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import VecNormalize
 
     from sb3_softconstraint.envs import make_sparse_vec_env
@@ -162,6 +159,16 @@ def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[s
     if stats.exists():
         env = VecNormalize.load(str(stats), env)
         env.training, env.norm_reward = False, False
+    return model, env
+
+
+def final_evaluation(spec: RunSpec, run_folder: Path, n_episodes: int) -> dict[str, Any]:
+    """The final policy over ``n_episodes`` episodes of the exact (dense) reward, deterministic actions."""
+    if os.environ.get(STANDIN_ENV):
+        return json.loads((run_folder / "standin_final.json").read_text())
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    model, env = load_final_policy(spec, run_folder)
     # The sparse wrapper keeps a Monitor inside, so the episode returns evaluate_policy reads are dense.
     returns, lengths = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True)
     return {"mean": float(np.mean(returns)), "std": float(np.std(returns)), "returns": list(map(float, returns)),

@@ -1,0 +1,127 @@
+"""What a final policy's dense return is made of: the reward terms a task reports in ``info``, per episode.
+
+Gymnasium's MuJoCo v5 tasks report each term of their reward in the step's ``info`` (``reward_forward``,
+``reward_ctrl``, ``reward_contact``, ``reward_survive``, signed so that they sum to the reward). ``benchmark
+components`` replays the final policy of each finished run whose model is on this machine (``<env>.zip``; the
+committed run folders leave the models out) for a few deterministic episodes, seeded as the final evaluation, and
+sums each term per episode. It also records the episode's length, whether it ended by termination (a fall) rather
+than the time limit, and the torso's last x coordinate. ``components.json`` keeps the runs measured earlier, so a
+machine without some models adds to the file rather than emptying it; ``components.md`` averages each task's runs
+per method.
+"""
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_softconstraint.paper import METHOD_NAMES
+from sb3_softconstraint.tools.benchmark.report import load_records
+from sb3_softconstraint.tools.benchmark.run import RunSpec, load_final_policy, zoo_run_folder
+
+#: The prefix of the reward terms in a MuJoCo v5 task's ``info``.
+TERM_PREFIX = "reward_"
+
+
+def episode_components(model: Any, env: Any, n_episodes: int) -> list[dict[str, Any]]:
+    """``n_episodes`` deterministic episodes of ``model`` on the one-environment VecEnv ``env``: per episode the
+    sum of each reward term, the dense return the Monitor inside the sparse wrapper recorded, the length, whether
+    it terminated (rather than hit the time limit) and the last ``x_position``."""
+    if env.num_envs != 1:
+        raise ValueError(f"episode_components needs a VecEnv with one environment, got {env.num_envs}")
+    episodes: list[dict[str, Any]] = []
+    sums: dict[str, float] = {}
+    obs = env.reset()
+    while len(episodes) < n_episodes:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = env.step(action)
+        info = infos[0]
+        for key, value in info.items():
+            if key.startswith(TERM_PREFIX):
+                sums[key] = sums.get(key, 0.0) + float(value)
+        if dones[0]:
+            episodes.append({
+                "terms": sums, "dense_return": float(info["episode"]["r"]), "length": int(info["episode"]["l"]),
+                "terminated": not info.get("TimeLimit.truncated", False), "x_position": info.get("x_position"),
+            })  # fmt: skip
+            sums = {}
+    return episodes
+
+
+def _summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    terms = sorted({key for episode in episodes for key in episode["terms"]})
+    return {
+        "episodes": len(episodes),
+        "dense_return": float(np.mean([e["dense_return"] for e in episodes])),
+        "terms": {key: float(np.mean([e["terms"].get(key, 0.0) for e in episodes])) for key in terms},
+        "length": float(np.mean([e["length"] for e in episodes])),
+        "terminated": float(np.mean([e["terminated"] for e in episodes])),
+        "x_position": float(np.mean([e["x_position"] for e in episodes])) if episodes[0]["x_position"] is not None
+        else None,
+    }  # fmt: skip
+
+
+def _mean(entries: list[dict[str, Any]], key: str) -> float:
+    return float(np.mean([entry[key] for entry in entries]))
+
+
+def write_components_table(measured: dict[str, dict[str, Any]], out: Path) -> None:
+    groups: dict[tuple[str, int], dict[str, list[dict[str, Any]]]] = {}
+    for entry in measured.values():
+        key = (entry["algo"], entry["variant"])
+        groups.setdefault((entry["env"], entry["budget"]), {}).setdefault(key, []).append(entry)
+    lines = [
+        "What each method's final policy's dense return is made of (`benchmark components`): the reward terms the "
+        "task reports, summed per episode over deterministic episodes seeded as the final evaluation, averaged over "
+        "the episodes and then over the runs; the share of the episodes that ended by termination (a fall) before "
+        "the time limit, the episode length and the torso's last x coordinate.",
+        "",
+    ]
+    for (env, budget), methods in sorted(groups.items()):
+        terms = sorted({key for entries in methods.values() for entry in entries for key in entry["terms"]})
+        names = [key.removeprefix(TERM_PREFIX) for key in terms]
+        lines += [f"### {env}, {budget:,} steps", "",
+                  "| method | runs | return | " + " | ".join(names) + " | terminated | length | last x |",
+                  "|---|---|---|" + "---|" * len(names) + "---|---|---|"]  # fmt: skip
+        rows = []
+        for (algo, variant), entries in methods.items():
+            name = METHOD_NAMES.get(algo, algo) + ("" if variant == "default" else f", {variant}")
+            cells = [f"{np.mean([entry['terms'].get(key, 0.0) for entry in entries]):.1f}" for key in terms]
+            xs = [entry["x_position"] for entry in entries if entry["x_position"] is not None]
+            last_x = f"{np.mean(xs):.1f}" if xs else "-"
+            tail = f"{_mean(entries, 'terminated'):.0%} | {_mean(entries, 'length'):.0f} | {last_x}"
+            ret = _mean(entries, "dense_return")
+            rows.append((ret, f"| {name} | {len(entries)} | {ret:.1f} | " + " | ".join(cells) + f" | {tail} |"))
+        lines += [row for _, row in sorted(rows, reverse=True)] + [""]
+    (out / "components.md").write_text("\n".join(lines))
+
+
+def components(args: argparse.Namespace) -> None:
+    """``benchmark components``: measure the runs of ``--envs`` whose model is here, keep the earlier ones."""
+    out = Path(args.out)
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
+    path = out / "components.json"
+    measured: dict[str, dict[str, Any]] = json.loads(path.read_text()) if path.exists() else {}
+    missing = 0
+    for record in load_records(out):
+        if args.envs and record["env"] not in args.envs:
+            continue
+        spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
+        run_folder = zoo_run_folder(out / "runs" / spec.run_id, spec)
+        if record["run_id"] in measured and measured[record["run_id"]]["episodes"] >= args.episodes:
+            continue
+        if not (run_folder / f"{spec.env}.zip").is_file():
+            missing += 1
+            continue
+        model, env = load_final_policy(spec, run_folder)
+        episodes = episode_components(model, env, args.episodes)
+        env.close()
+        measured[record["run_id"]] = {"algo": spec.algo, "env": spec.env, "seed": spec.seed, "budget": spec.budget,
+                                      "variant": spec.variant, **_summary(episodes)}  # fmt: skip
+        print(f"{spec.run_id}: {measured[record['run_id']]['dense_return']:.1f} over {args.episodes} episodes")
+    path.write_text(json.dumps(dict(sorted(measured.items())), indent=1) + "\n")
+    write_components_table(measured, out)
+    print(f"{len(measured)} runs in {path}; {missing} finished runs skipped: their model is not on this machine")
