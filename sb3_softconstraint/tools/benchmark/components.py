@@ -54,10 +54,10 @@ def _summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     terms = sorted({key for episode in episodes for key in episode["terms"]})
     return {
         "episodes": len(episodes),
-        "dense_return": float(np.mean([e["dense_return"] for e in episodes])),
+        "dense_return": _mean(episodes, "dense_return"),
         "terms": {key: float(np.mean([e["terms"].get(key, 0.0) for e in episodes])) for key in terms},
-        "length": float(np.mean([e["length"] for e in episodes])),
-        "terminated": float(np.mean([e["terminated"] for e in episodes])),
+        "length": _mean(episodes, "length"),
+        "terminated": _mean(episodes, "terminated"),
         "x_position": float(np.mean([e["x_position"] for e in episodes])) if episodes[0]["x_position"] is not None
         else None,
     }  # fmt: skip
@@ -68,7 +68,7 @@ def _mean(entries: list[dict[str, Any]], key: str) -> float:
 
 
 def write_components_table(measured: dict[str, dict[str, Any]], out: Path) -> None:
-    groups: dict[tuple[str, int], dict[str, list[dict[str, Any]]]] = {}
+    groups: dict[tuple[str, int], dict[tuple[str, str], list[dict[str, Any]]]] = {}
     for entry in measured.values():
         key = (entry["algo"], entry["variant"])
         groups.setdefault((entry["env"], entry["budget"]), {}).setdefault(key, []).append(entry)
