@@ -16,7 +16,14 @@ from sb3_softconstraint.tools.benchmark import main as benchmark_main
 from sb3_softconstraint.tools.benchmark import report as reporting
 from sb3_softconstraint.tools.benchmark import run as benchmark
 from sb3_softconstraint.tools.benchmark.report import report
-from sb3_softconstraint.tools.benchmark.run import RunInProgress, RunSpec, build_specs, execute, zoo_run_folder
+from sb3_softconstraint.tools.benchmark.run import (
+    RunInProgress,
+    RunSpec,
+    build_specs,
+    execute,
+    final_evaluation,
+    zoo_run_folder,
+)
 
 
 def spec_args(tmp_path, **overrides) -> argparse.Namespace:
@@ -583,6 +590,10 @@ def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_ar
     zoo = zoo_run_folder(out / "runs" / with_model.run_id, with_model)
     zoo.mkdir(parents=True)
     model.save(zoo / "Hopper-v5.zip")
+    # the final evaluation's returns, from SB3's evaluate_policy on the saved model: the replay must repeat them
+    final_returns = final_evaluation(with_model, zoo, 3)["returns"]
+    marker = out / "runs" / with_model.run_id / "final_eval.json"
+    marker.write_text(json.dumps({**json.loads(marker.read_text()), "final_returns": final_returns}))
     earlier = {"algo": "ppo", "env": "Hopper-v5", "seed": 1, "budget": 64, "variant": "default", "episodes": 2,
                "dense_return": 5.0, "terms": {"reward_forward": 5.0}, "length": 9.0, "terminated": 1.0,
                "x_position": 0.1}  # fmt: skip
@@ -591,5 +602,12 @@ def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_ar
     measured = json.loads((out / "components.json").read_text())
     assert measured[without_model.run_id] == earlier
     assert measured[with_model.run_id]["episodes"] == 2
+    assert measured[with_model.run_id]["replays_final_eval"] is True
     table = (out / "components.md").read_text()
     assert "### Hopper-v5, 64 steps" in table and "| PPO | 2 | " in table
+    assert "equal the final evaluation's first ones in 1 of 1 runs" in table
+    # a final evaluation the replay does not repeat (as on another CPU) is recorded as such
+    marker.write_text(json.dumps({**json.loads(marker.read_text()), "final_returns": [r + 1.0 for r in final_returns]}))
+    (out / "components.json").write_text(json.dumps({without_model.run_id: earlier}))
+    benchmark_main(["components", "--out", str(out), "--episodes", "2"])
+    assert json.loads((out / "components.json").read_text())[with_model.run_id]["replays_final_eval"] is False

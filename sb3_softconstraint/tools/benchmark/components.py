@@ -5,9 +5,11 @@ Gymnasium's MuJoCo v5 tasks report each term of their reward in the step's ``inf
 components`` replays the final policy of each finished run whose model is on this machine (``<env>.zip``; the
 committed run folders leave the models out) for a few deterministic episodes, seeded as the final evaluation, and
 sums each term per episode. It also records the episode's length, whether it ended by termination (a fall) rather
-than the time limit, and the torso's last x coordinate. ``components.json`` keeps the runs measured earlier, so a
-machine without some models adds to the file rather than emptying it; ``components.md`` averages each task's runs
-per method.
+than the time limit, and the torso's last x coordinate. Since the replay is seeded as the final evaluation, its
+episodes are that evaluation's first ones; each entry says whether their dense returns equal those in the run's
+``final_eval.json`` (they need not on another CPU model: MuJoCo's and torch's floats differ between CPUs).
+``components.json`` keeps the runs measured earlier, so a machine without some models adds to the file rather
+than emptying it; ``components.md`` averages each task's runs per method.
 """
 
 import argparse
@@ -63,6 +65,15 @@ def _summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _replays_final_eval(episodes: list[dict[str, Any]], final_returns: list[float] | None) -> bool | None:
+    """Whether the replayed episodes' dense returns are the final evaluation's first ones; ``None`` when the run
+    recorded fewer returns than were replayed (or none)."""
+    if final_returns is None or len(final_returns) < len(episodes):
+        return None
+    replayed = [episode["dense_return"] for episode in episodes]
+    return bool(np.allclose(replayed, final_returns[: len(episodes)], rtol=1e-6, atol=1e-6))
+
+
 def _mean(entries: list[dict[str, Any]], key: str) -> float:
     return float(np.mean([entry[key] for entry in entries]))
 
@@ -95,6 +106,10 @@ def write_components_table(measured: dict[str, dict[str, Any]], out: Path) -> No
             ret = _mean(entries, "dense_return")
             rows.append((ret, f"| {name} | {len(entries)} | {ret:.1f} | " + " | ".join(cells) + f" | {tail} |"))
         lines += [row for _, row in sorted(rows, reverse=True)] + [""]
+        entries = [entry for group in methods.values() for entry in group]
+        checked = [entry["replays_final_eval"] for entry in entries if entry.get("replays_final_eval") is not None]
+        lines += [f"The replayed episodes' dense returns equal the final evaluation's first ones in {sum(checked)} of "
+                  f"{len(checked)} runs that recorded them.", ""]  # fmt: skip
     (out / "components.md").write_text("\n".join(lines))
 
 
@@ -119,9 +134,12 @@ def components(args: argparse.Namespace) -> None:
         model, env = load_final_policy(spec, run_folder)
         episodes = episode_components(model, env, args.episodes)
         env.close()
+        replays = _replays_final_eval(episodes, record.get("final_returns"))
         measured[record["run_id"]] = {"algo": spec.algo, "env": spec.env, "seed": spec.seed, "budget": spec.budget,
-                                      "variant": spec.variant, **_summary(episodes)}  # fmt: skip
-        print(f"{spec.run_id}: {measured[record['run_id']]['dense_return']:.1f} over {args.episodes} episodes")
+                                      "variant": spec.variant, **_summary(episodes),
+                                      "replays_final_eval": replays}  # fmt: skip
+        note = "" if replays is not False else " (not the final evaluation's returns: another CPU or library version?)"
+        print(f"{spec.run_id}: {measured[record['run_id']]['dense_return']:.1f} over {args.episodes} episodes{note}")
     path.write_text(json.dumps(dict(sorted(measured.items())), indent=1) + "\n")
     write_components_table(measured, out)
     print(f"{len(measured)} runs in {path}; {missing} finished runs skipped: their model is not on this machine")
