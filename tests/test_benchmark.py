@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from sb3_softconstraint.paper import TABLE1_ALGOS
 from sb3_softconstraint.tools.benchmark import main as benchmark_main
 from sb3_softconstraint.tools.benchmark import report as reporting
 from sb3_softconstraint.tools.benchmark import run as benchmark
+from sb3_softconstraint.tools.benchmark.grid import Grid, local_storage
 from sb3_softconstraint.tools.benchmark.report import report
 from sb3_softconstraint.tools.benchmark.run import (
     RunInProgress,
@@ -174,6 +176,24 @@ def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path
     assert len(trained) == 2
     with pytest.raises(ValueError, match="--max-runs -1"):
         benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=-1, no_start_after=None))
+
+
+def test_a_run_queued_again_after_its_worker_died_keeps_its_place_in_the_queue(tmp_path):
+    specs = build_specs(spec_args(tmp_path, algos=["ppo"], seeds=[0, 1, 2]))
+    grid = Grid(local_storage(tmp_path), create=True, heartbeat_interval=1, grace_period=1)
+    grid.enqueue(specs, {"eval_freq": 100, "eval_episodes": 1, "final_episodes": 1})
+    numbers = {trial.user_attrs["run_id"]: trial.number for trial in grid.trials()}
+    for _death in range(2):  # the first run's worker dies twice; each retry is a new, last-numbered trial
+        claimed = grid.claim()
+        assert claimed.user_attrs["run_id"] == specs[0].run_id
+        time.sleep(2.5)  # its heartbeat goes stale
+        grid.retry_stale()
+    order = []
+    while (trial := grid.claim()) is not None:
+        order.append((trial.user_attrs["run_id"], trial.number))
+    assert [run_id for run_id, _ in order] == [spec.run_id for spec in specs]  # seed 0 first, not last
+    assert order[0][1] > max(numbers.values())  # it was the retry that ran, under its own number
+    assert grid.storage.get_trial(grid.trials()[-1]._trial_id).system_attrs["failed_trial"] == numbers[specs[0].run_id]
 
 
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):

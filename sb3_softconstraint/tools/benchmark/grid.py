@@ -11,7 +11,8 @@ decides what runs.
   unique key for it): a worker that claims a copy of a run that is finished, or queued or running under a lower
   trial number, prunes its copy (:func:`claim`), so a run still finishes once.
 * **Claim** (:func:`claim`): the storage moves WAITING to RUNNING under a row lock (what ``Study.ask`` does, without
-  its fallback of creating a fresh trial when nothing waits), so each run goes to one worker.
+  its fallback of creating a fresh trial when nothing waits), so each run goes to one worker; runs are claimed in
+  the order they were enqueued, a retried run at its first attempt's place (:func:`queue_position`).
 * **Dead workers**: every claimed trial gets a heartbeat (:class:`Grid` starts none itself, the worker does); a
   RUNNING trial whose heartbeat is older than the grace period is failed and re-queued with the same attributes by
   Optuna's retry callback (:func:`retry_stale`), at most ``max_retry`` times.
@@ -60,6 +61,15 @@ def retry_callback_kwargs(max_retry: int) -> dict[str, Any]:
     if hasattr(optuna.storages, "RetryHeartbeatStaleTrialCallback"):
         return {"heartbeat_stale_trial_callback": optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=max_retry)}
     return {"failed_trial_callback": optuna.storages.RetryFailedTrialCallback(max_retry=max_retry)}
+
+
+def queue_position(trial: FrozenTrial) -> tuple[int, int]:
+    """Where a WAITING trial stands in the queue: the number of the run's first attempt, then its own number.
+
+    Optuna's retry callback queues a dead worker's run again as a new, last-numbered trial and keeps the first
+    attempt's number in ``system_attrs["failed_trial"]``; ordering by that number puts the retry where its run was
+    enqueued, so a grid filled seeds 0-2 first still finishes them first after a machine dies or a session stops."""
+    return trial.system_attrs.get("failed_trial", trial.number), trial.number
 
 
 def worker_name() -> str:
@@ -161,8 +171,10 @@ class Grid:
             optuna.storages.fail_stale_trials(self.study)
 
     def claim(self) -> FrozenTrial | None:
-        """Move one WAITING run to RUNNING for this process (None when nothing waits); duplicates are pruned."""
-        for trial in self.storage.get_all_trials(self.study_id, deepcopy=False, states=(TrialState.WAITING,)):
+        """Move one WAITING run to RUNNING for this process (None when nothing waits), the first in the queue's order
+        (:func:`queue_position`: a run queued again after its worker died keeps its place); duplicates are pruned."""
+        waiting = self.storage.get_all_trials(self.study_id, deepcopy=False, states=(TrialState.WAITING,))
+        for trial in sorted(waiting, key=queue_position):
             try:
                 if not self.storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
                     continue
