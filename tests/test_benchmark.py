@@ -26,6 +26,7 @@ from sb3_softconstraint.tools.benchmark.run import (
     final_evaluation,
     zoo_run_folder,
 )
+from sb3_softconstraint.tools.benchmark.status import format_summary, summary
 
 
 def spec_args(tmp_path, **overrides) -> argparse.Namespace:
@@ -194,6 +195,24 @@ def test_a_run_queued_again_after_its_worker_died_keeps_its_place_in_the_queue(t
     assert [run_id for run_id, _ in order] == [spec.run_id for spec in specs]  # seed 0 first, not last
     assert order[0][1] > max(numbers.values())  # it was the retry that ran, under its own number
     assert grid.storage.get_trial(grid.trials()[-1]._trial_id).system_attrs["failed_trial"] == numbers[specs[0].run_id]
+
+
+def test_status_shows_a_dead_workers_run_as_stale_and_leaves_its_speed_out_of_the_estimate(tmp_path):
+    specs = build_specs(spec_args(tmp_path, algos=["ppo"], seeds=[0, 1, 2]))  # 1000 steps each
+    grid = Grid(local_storage(tmp_path), create=True, heartbeat_interval=1, grace_period=1)
+    grid.enqueue(specs, {"eval_freq": 100, "eval_episodes": 1, "final_episodes": 1})
+    dead = grid.claim()
+    grid.set(dead, "progress", {"steps": 400, "steps_per_s": 50.0})
+    time.sleep(2.5)  # its worker stopped beating
+    alive = grid.claim()
+    grid.set(alive, "progress", {"steps": 200, "steps_per_s": 10.0})
+    result = summary(grid)
+    assert [entry["stale"] for entry in result["running"]] == [True, False]
+    # left: the waiting run's 1000, the dead run's whole 1000 (it trains again from the start), the live one's 800
+    assert result["steps_left"] == 2800 and result["steps_per_s"] == 10.0
+    text = format_summary(result, "grid")
+    assert f"stale {specs[0].run_id}" in text and f"running {specs[1].run_id}" in text
+    assert "estimated finish in 5m: 2,800 steps left at 10 steps/s" in text
 
 
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):

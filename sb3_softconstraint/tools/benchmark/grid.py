@@ -130,6 +130,15 @@ class Grid:
         return [trial for trial in self.storage.get_all_trials(self.study_id, deepcopy=False, states=chosen)
                 if "run_id" in trial.user_attrs]  # fmt: skip
 
+    def stale_trial_ids(self) -> set[int]:
+        """The storage ids of RUNNING trials whose heartbeat is older than the grace period: their worker is gone and
+        the next worker to claim will queue them again. Read only (Optuna's own test, which ``fail_stale_trials``
+        uses); empty with an Optuna that lacks it."""
+        try:
+            return set(self.storage._get_stale_trial_ids(self.study_id))
+        except AttributeError:
+            return set()
+
     def run_states(self) -> dict[str, RunState]:
         """Each run id's state: COMPLETE if a trial finished it, else RUNNING, WAITING, else FAIL (or PRUNED)."""
         by_run: dict[str, list[FrozenTrial]] = {}

@@ -6,7 +6,8 @@
 A running run's progress is read from its logs (``train.log``'s last ``total_timesteps``, else the monitor files):
 directly where its folder is on this machine, else as its worker last copied it into the trial with the heartbeat.
 The estimate divides the steps left (queued budgets and the running runs' remainders) by the running runs' combined
-measured steps/s; final evaluations are not in it.
+measured steps/s; final evaluations are not in it. A running run whose heartbeat is older than the grace period is
+shown as stale: its worker is gone, its whole budget counts as left and its speed does not count.
 """
 
 import argparse
@@ -45,14 +46,16 @@ def summary(grid: Grid) -> dict[str, Any]:
     for state in sorted(states.values(), key=lambda state: state.run_id):
         by_state[names.get(state.state, "failed")].append(state)
     running = []
+    stale = grid.stale_trial_ids()
     for state in by_state["running"]:
         steps, speed = run_progress(state)
         budget = int(state.trial.user_attrs["budget"])
         running.append({"run_id": state.run_id, "worker": state.trial.user_attrs.get("worker", "?"), "steps": steps,
-                        "budget": budget, "steps_per_s": speed})  # fmt: skip
+                        "budget": budget, "steps_per_s": speed, "stale": state.trial._trial_id in stale})  # fmt: skip
     left = sum(int(state.trial.user_attrs["budget"]) for state in by_state["waiting"])
-    left += sum(max(entry["budget"] - entry["steps"], 0) for entry in running)
-    speed = sum(entry["steps_per_s"] or 0.0 for entry in running)
+    # a dead worker's run trains again from the start, and its speed is no longer being made
+    left += sum(entry["budget"] if entry["stale"] else max(entry["budget"] - entry["steps"], 0) for entry in running)
+    speed = sum(entry["steps_per_s"] or 0.0 for entry in running if not entry["stale"])
     done_speeds = [state.trial.user_attrs.get("steps_per_s") for state in by_state["done"]]
     done_speeds = [value for value in done_speeds if value]
     return {
@@ -75,6 +78,11 @@ def format_summary(result: dict[str, Any], where: str) -> str:
     lines = [f"{where}: {sum(counts.values())} runs: {counts['done']} done, {counts['running']} running, "
              f"{counts['waiting']} waiting, {counts['failed']} failed{retried}"]  # fmt: skip
     for entry in result["running"]:
+        if entry["stale"]:
+            lines.append(f"  stale {entry['run_id']} on {entry['worker']}: no heartbeat within the grace period, so its "
+                         f"worker is gone (last seen at {entry['steps']:,} / {entry['budget']:,} steps); the next "
+                         "worker to claim a run queues it again, to train from the start")  # fmt: skip
+            continue
         speed = f"{entry['steps_per_s']:.0f} steps/s" if entry["steps_per_s"] else "speed not measured yet"
         share = entry["steps"] / entry["budget"] if entry["budget"] else 0.0
         eta = f", {_duration((entry['budget'] - entry['steps']) / entry['steps_per_s'])} left" if entry["steps_per_s"] else ""
