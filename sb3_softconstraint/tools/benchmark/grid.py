@@ -8,8 +8,8 @@ decides what runs.
 
 * **Enqueue** (:func:`enqueue`, one coordinator): a run id not yet in the study becomes a WAITING trial; run again
   with the same grid it adds nothing. Several coordinators enqueueing at once could both add a run (Optuna has no
-  unique key for it): a worker that claims a copy of a run that is finished, or queued or running under a lower
-  trial number, prunes its copy (:func:`claim`), so a run still finishes once.
+  unique key for it): a worker that claims a copy of a run that is finished, or queued or running ahead of it in
+  the queue's order (:func:`queue_position`), prunes its copy (:func:`claim`), so a run still finishes once.
 * **Claim** (:func:`claim`): the storage moves WAITING to RUNNING under a row lock (what ``Study.ask`` does, without
   its fallback of creating a fresh trial when nothing waits), so each run goes to one worker; runs are claimed in
   the order they were enqueued, a retried run at its first attempt's place (:func:`queue_position`).
@@ -203,10 +203,10 @@ class Grid:
 
     def _duplicate(self, trial: FrozenTrial) -> bool:
         run_id = trial.user_attrs["run_id"]
-        # the lowest-numbered unfinished copy is the one that runs, whichever worker claims first
+        # the unfinished copy first in the queue's order is the one that runs, whichever worker claims first
         for other in self.trials((TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING)):
             same = other.number != trial.number and other.user_attrs["run_id"] == run_id
-            if same and (other.state == TrialState.COMPLETE or other.number < trial.number):
+            if same and (other.state == TrialState.COMPLETE or queue_position(other) < queue_position(trial)):
                 return True
         return False
 
