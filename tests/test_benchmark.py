@@ -215,6 +215,35 @@ def test_status_shows_a_dead_workers_run_as_stale_and_leaves_its_speed_out_of_th
     assert "estimated finish in 5m: 2,800 steps left at 10 steps/s" in text
 
 
+def test_progress_skips_a_monitor_file_listed_but_gone(tmp_path):
+    spec = build_specs(spec_args(tmp_path, algos=["ppo"], seeds=[0]))[0]
+    folder = tmp_path / "run"
+    monitors = zoo_run_folder(folder, spec)
+    monitors.mkdir(parents=True)
+    (monitors / "0.monitor.csv").symlink_to(tmp_path / "wiped.csv")  # listed by the glob, gone when read
+    (monitors / "1.monitor.csv").write_text('#{"t_start": 0}\nr,l,t\n1.0,30,2.5\n2.0,20,4.0\n')
+    assert benchmark.training_progress(folder, spec) == (50, 4.0)
+
+
+def test_the_heartbeat_goes_on_while_the_progress_cannot_be_read(tmp_path, monkeypatch):
+    from sb3_softconstraint.tools.benchmark import worker
+
+    specs = build_specs(spec_args(tmp_path, algos=["ppo"], seeds=[0]))
+    grid = Grid(local_storage(tmp_path), create=True, heartbeat_interval=1, grace_period=1)
+    grid.enqueue(specs, {"eval_freq": 100, "eval_episodes": 1, "final_episodes": 1})
+    trial = grid.claim()
+    beats = []
+    monkeypatch.setattr(grid, "heartbeat", beats.append)
+
+    def unreadable(folder, spec):
+        raise FileNotFoundError("0.monitor.csv")
+
+    monkeypatch.setattr(benchmark, "training_progress", unreadable)
+    with worker._RunWatch(grid, trial, tmp_path / "run", position=0):
+        time.sleep(3.5)
+    assert len(beats) >= 3
+
+
 def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
     spec = RunSpec("penalty", "Hopper-v5", 0, 1000)
     folder = tmp_path / "runs" / spec.run_id

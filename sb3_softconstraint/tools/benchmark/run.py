@@ -190,7 +190,11 @@ def training_progress(folder: Path, spec: RunSpec) -> tuple[int, float] | None:
             return int(steps[-1]), float(elapsed[-1]) if elapsed else 0.0
     steps, elapsed = 0, 0.0
     for monitor in zoo_run_folder(folder, spec).glob("*.monitor.csv"):
-        rows = [line.split(",") for line in monitor.read_text().splitlines()[2:] if line.count(",") >= 2]
+        try:
+            text = monitor.read_text()
+        except FileNotFoundError:  # an interrupted attempt's file, listed just before the run's start wiped it
+            continue
+        rows = [line.split(",") for line in text.splitlines()[2:] if line.count(",") >= 2]
         steps += sum(int(row[1]) for row in rows)
         elapsed = max([elapsed, *(float(row[2]) for row in rows)])
     return (steps, elapsed) if steps else None

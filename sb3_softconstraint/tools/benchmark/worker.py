@@ -50,10 +50,15 @@ class _RunWatch(threading.Thread):
 
         bar = tqdm(total=self.spec.budget, desc=self.spec.run_id, unit="step", position=self.position, leave=False,
                    dynamic_ncols=True, disable=not sys.stdout.isatty())  # fmt: skip
-        last_beat = 0.0
+        last_beat, unreadable = 0.0, False
         try:
             while True:
-                progress = runs.training_progress(self.folder, self.spec)
+                try:
+                    progress = runs.training_progress(self.folder, self.spec)
+                except Exception as error:  # an unreadable log must not stop the heartbeat, or the run is retried
+                    if not unreadable:
+                        print(f"progress of {self.spec.run_id} unreadable: {error!r}", file=sys.stderr, flush=True)
+                    progress, unreadable = None, True
                 if progress is not None:
                     bar.update(min(progress[0], self.spec.budget) - bar.n)
                 if time.monotonic() - last_beat >= self.interval:
