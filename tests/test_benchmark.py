@@ -634,7 +634,7 @@ def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_ar
     from stable_baselines3 import PPO
 
     from sb3_softconstraint.envs import make_sparse_vec_env
-    from sb3_softconstraint.tools.benchmark.components import episode_components
+    from sb3_softconstraint.tools.benchmark.components import _summary, episode_components
 
     env = make_sparse_vec_env("Hopper-v5", n_envs=1, seed=3)
     model = PPO("MlpPolicy", env, n_steps=64, seed=0)
@@ -645,6 +645,24 @@ def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_ar
         assert set(episode["terms"]) == {"reward_forward", "reward_ctrl", "reward_survive"}
         assert sum(episode["terms"].values()) == pytest.approx(episode["dense_return"], rel=1e-4, abs=1e-4)
         assert 0 < episode["length"] < 1000 and episode["terminated"]  # an untrained hopper falls
+    # InvertedDoublePendulum-v5 names two of its three terms "..._penalty": all three are summed
+    pendulum = make_sparse_vec_env("InvertedDoublePendulum-v5", n_envs=1, seed=3)
+    for episode in episode_components(PPO("MlpPolicy", pendulum, n_steps=64, seed=0), pendulum, 2):
+        assert set(episode["terms"]) == {"reward_survive", "distance_penalty", "velocity_penalty"}
+        assert sum(episode["terms"].values()) == pytest.approx(episode["dense_return"], rel=1e-4, abs=1e-4)
+    pendulum_model = PPO("MlpPolicy", pendulum, n_steps=64, seed=0)
+    assert _summary(episode_components(pendulum_model, pendulum, 1))["terms_sum_to_return"]
+
+    # a task that reports no terms: the summary says its terms do not make up the return (full throttle costs
+    # 0.1 per step, so the return is -99.9 over the 999 steps)
+    class FullThrottle:
+        def predict(self, obs, deterministic=True):
+            return np.ones((1, 1), dtype=np.float32), None
+
+    car = make_sparse_vec_env("MountainCarContinuous-v0", n_envs=1, seed=3)
+    car_episodes = episode_components(FullThrottle(), car, 1)
+    assert car_episodes[0]["terms"] == {} and car_episodes[0]["dense_return"] == pytest.approx(-99.9, abs=0.01)
+    assert not _summary(car_episodes)["terms_sum_to_return"]
     # a grid with a model for one finished run and none for the other: the second is skipped, an earlier
     # measurement of it is kept
     out = tmp_path / "grid"

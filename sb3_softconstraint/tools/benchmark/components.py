@@ -1,7 +1,8 @@
 """What a final policy's dense return is made of: the reward terms a task reports in ``info``, per episode.
 
-Gymnasium's MuJoCo v5 tasks report each term of their reward in the step's ``info`` (``reward_forward``,
-``reward_ctrl``, ``reward_contact``, ``reward_survive``, signed so that they sum to the reward). ``benchmark
+Gymnasium's MuJoCo v5 tasks report each term of their reward in the step's ``info``, signed so that they sum to
+the reward: ``reward_forward``, ``reward_ctrl``, ``reward_contact``, ``reward_survive`` on the locomotion tasks,
+``reward_survive``, ``distance_penalty`` and ``velocity_penalty`` on InvertedDoublePendulum-v5. ``benchmark
 components`` replays the final policy of each finished run whose model is on this machine (``<env>.zip``; the
 committed run folders leave the models out) for a few deterministic episodes, seeded as the final evaluation, and
 sums each term per episode. It also records the episode's length, whether it ended by termination (a fall) rather
@@ -23,8 +24,13 @@ from sb3_softconstraint.paper import METHOD_NAMES
 from sb3_softconstraint.tools.benchmark.report import load_records
 from sb3_softconstraint.tools.benchmark.run import RunSpec, load_final_policy, zoo_run_folder
 
-#: The prefix of the reward terms in a MuJoCo v5 task's ``info``.
-TERM_PREFIX = "reward_"
+#: The prefix and the suffix that name a reward term in a MuJoCo v5 task's ``info``.
+TERM_PREFIX, TERM_SUFFIX = "reward_", "_penalty"
+
+
+def is_reward_term(key: str) -> bool:
+    """Whether the ``info`` key ``key`` is a term of the task's reward."""
+    return key.startswith(TERM_PREFIX) or key.endswith(TERM_SUFFIX)
 
 
 def episode_components(model: Any, env: Any, n_episodes: int) -> list[dict[str, Any]]:
@@ -41,7 +47,7 @@ def episode_components(model: Any, env: Any, n_episodes: int) -> list[dict[str, 
         obs, _, dones, infos = env.step(action)
         info = infos[0]
         for key, value in info.items():
-            if key.startswith(TERM_PREFIX):
+            if is_reward_term(key):
                 sums[key] = sums.get(key, 0.0) + float(value)
         if dones[0]:
             episodes.append({
@@ -59,6 +65,9 @@ def _summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "dense_return": _mean(episodes, "dense_return"),
         "terms": {key: float(np.mean([e["terms"].get(key, 0.0) for e in episodes])) for key in terms},
         "length": _mean(episodes, "length"),
+        # False on a task that reports none or only some of its reward's terms (MountainCarContinuous-v0: none)
+        "terms_sum_to_return": all(bool(np.isclose(sum(e["terms"].values()), e["dense_return"], rtol=1e-4, atol=1e-4))
+                                   for e in episodes),
         "terminated": _mean(episodes, "terminated"),
         "x_position": float(np.mean([e["x_position"] for e in episodes])) if episodes[0]["x_position"] is not None
         else None,
@@ -110,6 +119,10 @@ def write_components_table(measured: dict[str, dict[str, Any]], out: Path) -> No
         checked = [entry["replays_final_eval"] for entry in entries if entry.get("replays_final_eval") is not None]
         lines += [f"The replayed episodes' dense returns equal the final evaluation's first ones in {sum(checked)} of "
                   f"{len(checked)} runs that recorded them.", ""]  # fmt: skip
+        summed = [entry["terms_sum_to_return"] for entry in entries if "terms_sum_to_return" in entry]
+        if summed and not all(summed):
+            lines += [f"The terms do not sum to the return in {len(summed) - sum(summed)} of {len(summed)} runs: the "
+                      "task reports only some of its reward's terms.", ""]  # fmt: skip
     (out / "components.md").write_text("\n".join(lines))
 
 
