@@ -697,3 +697,22 @@ def test_components_sum_to_the_monitors_dense_return_and_runs_without_a_model_ar
     (out / "components.json").write_text(json.dumps({without_model.run_id: earlier}))
     benchmark_main(["components", "--out", str(out), "--episodes", "2"])
     assert json.loads((out / "components.json").read_text())[with_model.run_id]["replays_final_eval"] is False
+
+
+def test_components_table_says_in_how_many_runs_the_terms_miss_part_of_the_return(tmp_path):
+    from sb3_softconstraint.tools.benchmark.components import write_components_table
+
+    def entry(seed, terms, dense_return):
+        return {"algo": "ppo", "env": "MountainCarContinuous-v0", "seed": seed, "budget": 100, "variant": "default",
+                "episodes": 1, "dense_return": dense_return, "terms": terms, "length": 999.0, "terminated": 0.0,
+                "x_position": None, "replays_final_eval": True,
+                "terms_sum_to_return": bool(np.isclose(sum(terms.values()), dense_return))}  # fmt: skip
+
+    # seed 0's one term is its whole return, seed 1 reports none of its -99.9
+    measured = {"a": entry(0, {"reward_goal": 90.0}, 90.0), "b": entry(1, {}, -99.9)}
+    write_components_table(measured, tmp_path)
+    table = (tmp_path / "components.md").read_text()
+    assert "The terms do not sum to the return in 1 of 2 runs" in table
+    assert "| PPO | 2 | -5.0 | 45.0 | 0% | 999 | - |" in table  # (90 - 99.9) / 2, the goal term (90 + 0) / 2
+    write_components_table({"a": measured["a"]}, tmp_path)
+    assert "do not sum" not in (tmp_path / "components.md").read_text()
