@@ -1,8 +1,11 @@
 """Per MountainCar run: final episodes that reach the goal, and the first periodic evaluation that does.
 
 A dense MountainCarContinuous return is positive only when the goal's +100 was earned (otherwise it is minus
-the action cost), so "reached the goal" is read as "return > 0". Usage:
+the action cost), so "reached the goal" is read as "return > 0". Usage (an optional second argument keeps the
+runs of one task, for a grid of several):
     python results/pilot_mountaincar_100k/goal.py results/pilot_mountaincar_100k > results/pilot_mountaincar_100k/goal.md
+    python results/pilot_mountaincar_100k/goal.py results/table1_protocol MountainCarContinuous-v0 \
+        > results/table1_protocol/goal.md
 """
 
 import json
@@ -12,9 +15,12 @@ from pathlib import Path
 import numpy as np
 
 out = Path(sys.argv[1])
+task = sys.argv[2] if len(sys.argv) > 2 else None
 rows, by_method = [], {}
 for final in sorted(out.glob("runs/*/final_eval.json")):
     record = json.loads(final.read_text())
+    if task is not None and record["env"] != task:
+        continue
     returns = np.asarray(record["final_returns"])
     (evaluations,) = final.parent.glob("*/*/evaluations.npz")
     data = np.load(evaluations)
