@@ -5,10 +5,11 @@ the reward: ``reward_forward``, ``reward_ctrl``, ``reward_contact``, ``reward_su
 ``reward_survive``, ``distance_penalty`` and ``velocity_penalty`` on InvertedDoublePendulum-v5. ``benchmark
 components`` replays the final policy of each finished run whose model is on this machine (``<env>.zip``; the
 committed run folders leave the models out) for a few deterministic episodes, seeded as the final evaluation, and
-sums each term per episode. It also records the episode's length, whether it ended by termination (a fall) rather
-than the time limit, and the torso's last x coordinate. Since the replay is seeded as the final evaluation, its
-episodes are that evaluation's first ones; each entry says whether their dense returns equal those in the run's
-``final_eval.json`` (they need not on another CPU model: MuJoCo's and torch's floats differ between CPUs).
+sums each term per episode. It also records the episode's length, whether it ended by termination (a fall; the goal
+on MountainCarContinuous-v0) rather than the time limit, and the torso's last x coordinate. Since the replay is
+seeded as the final evaluation, its episodes are that evaluation's first ones; each entry says whether their dense
+returns equal those in the run's ``final_eval.json`` (they need not on another CPU model: MuJoCo's and torch's
+floats differ between CPUs).
 ``components.json`` keeps the runs measured earlier, so a machine without some models adds to the file rather
 than emptying it; ``components.md`` averages each task's runs per method.
 """
@@ -95,8 +96,9 @@ def write_components_table(measured: dict[str, dict[str, Any]], out: Path) -> No
     lines = [
         "What each method's final policy's dense return is made of (`benchmark components`): the reward terms the "
         "task reports, summed per episode over deterministic episodes seeded as the final evaluation, averaged over "
-        "the episodes and then over the runs; the share of the episodes that ended by termination (a fall) before "
-        "the time limit, the episode length and the torso's last x coordinate.",
+        "the episodes and then over the runs; the share of the episodes that ended by termination before the time "
+        "limit (a fall on the MuJoCo tasks, the goal on MountainCarContinuous-v0), the episode length and the "
+        "torso's last x coordinate.",
         "",
     ]
     for (env, budget), methods in sorted(groups.items()):
