@@ -407,6 +407,29 @@ def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     benchmark_main(["tables", str(readme), "--check"])
 
 
+def test_summary_rows_are_refilled_from_the_method_with_their_paper_value(tmp_path):
+    results = tmp_path / "results"
+    (results / "grid").mkdir(parents=True)
+    # seed 3 of ours arrived: its mean and IQM changed and it now ranks above Pre-train
+    (results / "grid" / "seeds.md").write_text(
+        "### Hopper-v5, 1,000,000 steps, default\n\n| method | seed 0 | mean +- std (runs) | IQM [95% CI] | paper Table 1 |\n"
+        "|---|---|---|---|---|\n| Ours | 9 | 9.0 +- 1.0 (4) | 1.10 [1.00, 1.20] | 2329.89 +- 125.85 |\n"
+        "| Pre-train | 8 | 8.0 +- 0.0 (3) | 1.00 [1.00, 1.00] | 1356.47 +- 470.43 |\n"
+        "| TRPO | 1 | 1.0 +- 0.0 (3) | 0.0 [0.0, 0.0] | - |\n"
+    )  # fmt: skip
+    stale = "| Hopper-v5 | 1M | 7.0 +- 1.0 (3) | 0.90 [0.80, 1.00] | 2 of 3 | 2329.89 +- 125.85 | `results/grid` |"
+    text = f"intro\n\n| task | steps | mean | IQM | rank | paper | results |\n|---|---|---|---|---|---|---|\n{stale}\n"
+    synced = reporting.sync_summary_rows(text, results)
+    row = "| Hopper-v5 | 1M | 9.0 +- 1.0 (4) | 1.10 [1.00, 1.20] | 1 of 3 | 2329.89 +- 125.85 | `results/grid` |"
+    assert synced == text.replace(stale, row)
+    assert reporting.sync_summary_rows(synced, results) == synced
+    # a paper value no method has (or TRPO's "-", shared by no method of the paper) names no method
+    with pytest.raises(KeyError, match="paper value '1.00'"):
+        reporting.sync_summary_rows(text.replace("2329.89 +- 125.85", "1.00"), results)
+    with pytest.raises(KeyError, match="paper value '-'"):
+        reporting.sync_summary_rows(text.replace("2329.89 +- 125.85", "-"), results)
+
+
 def _record(algo, env, seed, final, variant="default", budget=1000):
     spec = RunSpec(algo, env, seed, budget, variant)
     return {**spec.__dict__, "run_id": spec.run_id, "final_mean": float(final)}

@@ -632,6 +632,42 @@ def sync_tables(text: str, root: Path) -> str:
     )
 
 
+#: a summary row quoting one method of a results folder:
+#: ``| task | steps | mean +- std (runs) | IQM [CI] | k of n | paper | `results/FOLDER` |``
+SUMMARY_ROW = re.compile(
+    r"^\| (?P<task>[^|]+?) \| (?P<steps>[^|]+?) \| [^|]+ \| [^|]+ \| \d+ of \d+ \| (?P<paper>[^|]+?) \| "
+    r"`results/(?P<folder>[^`/]+)` \|$",
+    re.M,
+)
+
+
+def _method_rows(seeds: Path, task: str) -> list[list[str]]:
+    """The method rows, in seeds.md's (mean-ranked) order, of the section of ``seeds`` whose heading names ``task``."""
+    for block in seeds.read_text().split("### ")[1:]:
+        heading, body = block.split("\n", 1)
+        if heading.split(",")[0].strip() == task:
+            lines = [line for line in body.splitlines() if line.startswith("| ") and not line.startswith("| method ")]
+            return [[cell.strip() for cell in line.strip().strip("|").split("|")] for line in lines]
+    raise KeyError(f"{seeds} has no section for {task}")
+
+
+def sync_summary_rows(text: str, results: Path) -> str:
+    """``text`` with every summary row refilled from ``results/<folder>/seeds.md``: the method is the one whose paper
+    value the row quotes (unique per task), its mean, IQM and rank by mean are taken from its row there."""
+
+    def refill(match: re.Match) -> str:
+        rows = _method_rows(results / match.group("folder") / "seeds.md", match.group("task"))
+        found = [(rank, row) for rank, row in enumerate(rows, 1) if row[-1] == match.group("paper") and row[-1] != "-"]
+        if len(found) != 1:
+            raise KeyError(f"no single method of {match.group('task')} in results/{match.group('folder')}/seeds.md "
+                           f"has the paper value {match.group('paper')!r}: fix the row or the folder")  # fmt: skip
+        rank, row = found[0]
+        cells = [match.group("task"), match.group("steps"), row[-3], row[-2], f"{rank} of {len(rows)}", row[-1]]
+        return "| " + " | ".join(cells) + f" | `results/{match.group('folder')}` |"
+
+    return SUMMARY_ROW.sub(refill, text)
+
+
 def pages_with_tables(files: list[str]) -> list[Path]:
     """The given Markdown files, or README.md and every page under docs/ of the working directory."""
     if files:
@@ -646,7 +682,7 @@ def tables(args: argparse.Namespace) -> None:
     stale = []
     for path in pages:
         text = path.read_text()
-        synced = sync_tables(text, path.parent)
+        synced = sync_summary_rows(sync_tables(text, path.parent), Path("results"))
         if synced == text:
             continue
         if args.check:
