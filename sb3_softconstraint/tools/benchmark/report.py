@@ -613,13 +613,18 @@ def report(args: argparse.Namespace) -> None:
 TABLE_BLOCK = re.compile(r"(<!-- seeds: (?P<path>\S+) :: (?P<heading>[^>]+?) -->\n)(?P<body>.*?)(<!-- /seeds -->)", re.S)
 
 
-def seed_table_section(path: Path, heading: str) -> str:
-    """The table under ``### <heading>`` in a seeds.md."""
+def seed_sections(path: Path) -> dict[str, str]:
+    """Each ``### <heading>`` of a seeds.md with the table under it."""
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist: run `sb3-softcon benchmark report --out {path.parent}` first")
-    sections = {
+    return {
         block.split("\n", 1)[0].strip(): block.split("\n", 1)[1].strip() + "\n" for block in path.read_text().split("### ")[1:]
     }
+
+
+def seed_table_section(path: Path, heading: str) -> str:
+    """The table under ``### <heading>`` in a seeds.md."""
+    sections = seed_sections(path)
     if heading not in sections:
         raise KeyError(f"{path} has no section {heading!r}; it has: {', '.join(sections)}")
     return sections[heading]
@@ -643,8 +648,7 @@ SUMMARY_ROW = re.compile(
 
 def _method_rows(seeds: Path, task: str) -> list[list[str]]:
     """The method rows, in seeds.md's (mean-ranked) order, of the section of ``seeds`` whose heading names ``task``."""
-    for block in seeds.read_text().split("### ")[1:]:
-        heading, body = block.split("\n", 1)
+    for heading, body in seed_sections(seeds).items():
         if heading.split(",")[0].strip() == task:
             lines = [line for line in body.splitlines() if line.startswith("| ") and not line.startswith("| method ")]
             return [[cell.strip() for cell in line.strip().strip("|").split("|")] for line in lines]
