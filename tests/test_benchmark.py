@@ -383,6 +383,33 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert np.random.get_state()[1][0] == np.random.RandomState(12345).get_state()[1][0]
 
 
+def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_told(tmp_path):
+    finals = {"softcon": [50, 30, 40, -1e4], "ppo": [35, 20, 45, 1e4]}  # seed 3 would turn the order round
+    grid, snapshot = tmp_path / "grid", tmp_path / "grid" / "seeds_0-2"
+    for algo, values in finals.items():
+        for seed, value in enumerate(values):
+            spec = RunSpec(algo, "Hopper-v5", seed, 1000)
+            folder = grid / "runs" / spec.run_id
+            zoo_run_folder(folder, spec).mkdir(parents=True)
+            record = {**_record(algo, "Hopper-v5", seed, value), "final_std": 1.0, "final_episodes": 50,
+                      "steps_per_s": 100.0, "train_wall_s": 10.0}  # fmt: skip
+            (folder / "final_eval.json").write_text(json.dumps(record))
+            np.savez(zoo_run_folder(folder, spec) / "evaluations.npz", timesteps=np.array([500, 1000]),
+                     results=np.full((2, 3), float(value)), ep_lengths=np.ones((2, 3)))  # fmt: skip
+    benchmark_main(["report", "--out", str(grid), "--seeds", "0", "1", "2", "--into", str(snapshot)])
+    assert not (grid / "table.md").exists() and not (grid / "runs.csv").exists()  # nothing written beside the runs
+    assert {row["seed"] for row in csv.DictReader((snapshot / "runs.csv").open())} == {"0", "1", "2"}
+    seeds = (snapshot / "seeds.md").read_text()
+    assert "| seed 2 |" in seeds and "seed 3" not in seeds
+    ours = finals["softcon"][:3]
+    assert f"| 3 | {np.mean(ours):.2f} +- {np.std(ours):.2f} |" in (snapshot / "table.md").read_text()
+    improvement = json.loads((snapshot / "improvement.json").read_text())["methods"]["ppo"]["all"]
+    assert improvement["probability"] == pytest.approx(_pair_count(finals["softcon"][:3], finals["ppo"][:3]))
+    assert (snapshot / "curves_Hopper-v5.png").stat().st_size > 1000  # the curves read the runs under --out
+    with pytest.raises(SystemExit, match="seeds 0, 1, 2, 3: pass some of those"):
+        benchmark_main(["report", "--out", str(grid), "--seeds", "7", "--into", str(snapshot)])
+
+
 def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     results = tmp_path / "results" / "pilot"
     results.mkdir(parents=True)

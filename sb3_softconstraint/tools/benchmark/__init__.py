@@ -3,6 +3,8 @@
     # run (resumable: finished runs are skipped, interrupted ones restart), then aggregate
     sb3-softcon benchmark run --envs InvertedDoublePendulum-v5 --seeds 0 1 2 --budget 500000 --workers 2 --out results/pilot
     sb3-softcon benchmark report --out results/pilot
+    # the same over seeds 0-2 only, into a folder of its own (a balanced snapshot while more seeds train)
+    sb3-softcon benchmark report --out results/pilot --seeds 0 1 2 --into results/pilot/seeds_0-2
     # an ablation preset instead of Table 1's methods
     sb3-softcon benchmark run --preset tolerance --envs HalfCheetah-v5 --seeds 0 --out results/ablation
     # inside a fixed time window: start nothing after 120 minutes, let the runs in progress finish
@@ -93,6 +95,10 @@ def main(argv: list[str] | None = None) -> None:
     report_parser = commands.add_parser("report", help="aggregate finished runs into tables, IQM and curves")
     report_parser.add_argument("--out", default="results/benchmark", help="the grid's folder; with --storage, the report's")
     _grid_options(report_parser)
+    report_parser.add_argument("--seeds", nargs="+", type=int, default=None,
+                               help="only the runs of these seeds (default: every finished run)")  # fmt: skip
+    report_parser.add_argument("--into", default=None, metavar="FOLDER",
+                               help="write the report here instead of --out (the runs are still read from --out)")  # fmt: skip
     compare_parser = commands.add_parser(
         "compare", help="each variant of a grid against a reference grid, paired by seed (writes paired.md)"
     )

@@ -579,16 +579,29 @@ def storage_records(url: str, study: str) -> tuple[list[dict[str, Any]], dict[st
 def report(args: argparse.Namespace) -> None:
     """Write the report into ``--out`` from its ``runs/*/final_eval.json``, or with ``--storage`` from the study: its
     finished trials' records, and for the curves the run folders the workers recorded or, where this machine cannot
-    read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there)."""
+    read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there). ``--seeds`` keeps only the runs of
+    those seeds and ``--into`` writes the report to another folder (the runs are still read from ``--out``): a
+    snapshot over a fixed set of seeds, e.g. a balanced one while further seeds train."""
     out = Path(args.out)
     storage = getattr(args, "storage", None)
     if storage:
         records, folders = storage_records(storage, args.study)
-        out.mkdir(parents=True, exist_ok=True)
     else:
         records, folders = load_records(out), {}
     if not records:
         raise SystemExit(f"no finished runs in study {args.study!r}" if storage else f"no finished runs under {out / 'runs'}")
+    seeds = getattr(args, "seeds", None)
+    if seeds is not None:
+        found = sorted({record["seed"] for record in records})
+        records = [record for record in records if record["seed"] in seeds]
+        if not records:
+            raise SystemExit(
+                f"no finished run has seed {' or '.join(map(str, seeds))}; the finished runs have seeds "
+                f"{', '.join(map(str, found))}: pass some of those to --seeds"
+            )
+    folders = {record["run_id"]: _run_folder(record["run_id"], out, folders) for record in records}
+    out = Path(getattr(args, "into", None) or out)
+    out.mkdir(parents=True, exist_ok=True)
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
                "steps_per_s", "train_wall_s", "mujoco"]  # fmt: skip
     with open(out / "runs.csv", "w", newline="") as file:
