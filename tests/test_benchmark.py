@@ -122,7 +122,11 @@ def test_enqueueing_into_a_database_also_records_the_command_in_the_folder(tmp_p
     argv = ["run", "--seeds", "0", "--storage", url, "--workers", "0", "--out", str(out)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
     benchmark.run(spec_args(out, seeds=[0], storage=url, workers=0))
-    assert (out / "command.txt").read_text().splitlines() == ["sb3-softcon benchmark " + " ".join(argv)]
+    # the folder's record names the paths under the working folder (the test's) relative to it, so the committed
+    # results hold no machine's folders; the study keeps the command as given
+    recorded = "sb3-softcon benchmark run --seeds 0 --storage sqlite:///queue.db --workers 0 --out grid"
+    assert os.getcwd() == str(tmp_path) and (out / "command.txt").read_text().splitlines() == [recorded]
+    assert Grid(url, "benchmark").study.user_attrs["commands"] == ["sb3-softcon benchmark " + " ".join(argv)]
     assert len(json.loads((out / "specs.json").read_text())) == 7
 
 

@@ -376,7 +376,8 @@ def run(args: argparse.Namespace) -> None:
         commands = grid.study.user_attrs.get("commands", [])
         if command not in commands:
             grid.study.set_user_attr("commands", [*commands, command])
-    _record_invocation(out, specs, command)  # and the folder, which is what gets committed (a database is not)
+    # and the folder, which is what gets committed (a database is not), with paths under here made relative
+    _record_invocation(out, specs, command.replace(f"{Path.cwd()}{os.sep}", ""))
     protocol = {"eval_freq": args.eval_freq or max(args.budget // 20, 1), "eval_episodes": args.eval_episodes,
                 "final_episodes": args.final_episodes}  # fmt: skip
     queued = grid.enqueue(specs, protocol, retry_failed=args.retry_failed)
