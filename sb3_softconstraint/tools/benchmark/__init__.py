@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     report_parser.add_argument("--seeds", nargs="+", type=int, default=None,
                                help="only the runs of these seeds (default: every finished run)")  # fmt: skip
     report_parser.add_argument("--into", default=None, metavar="FOLDER",
-                               help="write the report here instead of --out (the runs are still read from --out)")  # fmt: skip
+                               help="write the report here (default: --out); runs come from --out or --storage")  # fmt: skip
     compare_parser = commands.add_parser(
         "compare", help="each variant of a grid against a reference grid, paired by seed (writes paired.md)"
     )
