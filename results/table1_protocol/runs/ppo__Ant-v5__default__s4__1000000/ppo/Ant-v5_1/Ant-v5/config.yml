@@ -1,0 +1,31 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 64
+  - - callback
+    - sb3_softconstraint.envs.SparseReturnLogger
+  - - clip_range
+    - 0.2
+  - - ent_coef
+    - 0.0
+  - - env_wrapper
+    - sb3_softconstraint.envs.SparseReward
+  - - gae_lambda
+    - 0.95
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.0003
+  - - n_envs
+    - 1
+  - - n_epochs
+    - 10
+  - - n_steps
+    - 2048
+  - - n_timesteps
+    - 2000000.0
+  - - normalize
+    - true
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[300, 400], activation_fn=nn.Tanh)
