@@ -23,7 +23,8 @@ Without ``--storage`` the grid's queue is ``<out>/grid.db`` (SQLite): one machin
 :mod:`~sb3_softconstraint.tools.benchmark.run` specifies and enqueues the grid and trains one run,
 :mod:`~sb3_softconstraint.tools.benchmark.grid` is the queue (an Optuna study),
 :mod:`~sb3_softconstraint.tools.benchmark.worker` works it off, :mod:`~sb3_softconstraint.tools.benchmark.status`
-says where it stands, :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it and
+says where it stands, :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it (the ablation presets' runs
+in :mod:`~sb3_softconstraint.tools.benchmark.ablations`, beside the paper's Fig. 3 and 4) and
 :mod:`~sb3_softconstraint.tools.benchmark.components` splits the final returns into the task's reward terms.
 """
 

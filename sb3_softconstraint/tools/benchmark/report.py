@@ -8,8 +8,10 @@ the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the pa
 ``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``), ``peaks.md`` / ``peaks.json``
 (each run's best in-training evaluation beside its final return), ``distance.md`` / ``distance.json`` (how far the
 batches of the methods that log MMD^2 ended from the demos) and one learning-curve PNG per task from the zoo's
-``evaluations.npz``. ``compare`` sets the runs of a grid's variants beside a reference grid's runs of the same seeds.
-``tables`` keeps the result tables quoted in the docs equal to the ``seeds.md`` they come from.
+``evaluations.npz``; for the runs of the ablation presets, ``ablations.md`` / ``ablations.json`` and their figure
+(:mod:`~sb3_softconstraint.tools.benchmark.ablations`). ``compare`` sets the runs of a grid's variants beside a
+reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the docs equal to the
+``seeds.md`` they come from.
 """
 
 import argparse
@@ -305,6 +307,16 @@ def _train_log(record: dict[str, Any], out: Path, folders: dict[str, Path] | Non
     return log if log.is_file() else None
 
 
+def update_summary(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> dict[str, Any] | None:
+    """What a run's updates did (``sb3-softcon diagnostics --summary`` of its ``train.log``), or None where its folder
+    holds no log or the log no update of ours."""
+    from sb3_softconstraint.tools.diagnostics import summarise
+
+    log = _train_log(record, out, folders)
+    summary = summarise(log) if log is not None else None
+    return summary if summary and summary["updates"] else None
+
+
 def _evaluations(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
     """A run record's spec and where the zoo wrote its periodic evaluations (``evaluations.npz``) inside its run
     folder."""
@@ -318,18 +330,14 @@ def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[st
     the constrained step, the recovery step or found no reward in the batch, how often the MMD^2 constraint was
     active at the step's optimum, and the batch's MMD^2 against the demos at the first and last update beside the
     tolerance at the end. Nothing is written when no such run exists."""
-    from sb3_softconstraint.tools.diagnostics import summarise
-
     result = []
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), int(r["seed"]))):
         if record["algo"] != OURS or record["variant"] != "default":
             continue
-        log = _train_log(record, out, folders)
-        if log is None:
+        summary = update_summary(record, out, folders)
+        if summary is None:
             continue
-        summary = summarise(log)
-        if not summary["updates"]:
-            continue
+        log = Path(summary["log"])
         summary["log"] = str(log.relative_to(out)) if log.is_relative_to(out) else log.name
         result.append({"env": record["env"], "budget": int(record["budget"]), "seed": int(record["seed"]),
                        "final_mean": float(record["final_mean"]), **summary})  # fmt: skip
@@ -582,6 +590,8 @@ def report(args: argparse.Namespace) -> None:
     read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there). ``--seeds`` keeps only the runs of
     those seeds and ``--into`` writes the report to another folder (the runs are still read from ``--out``): a
     snapshot over a fixed set of seeds, e.g. a balanced one while further seeds train."""
+    from sb3_softconstraint.tools.benchmark.ablations import write_ablations  # it builds on this module's helpers
+
     out = Path(args.out)
     storage = getattr(args, "storage", None)
     if storage:
@@ -618,6 +628,7 @@ def report(args: argparse.Namespace) -> None:
     write_peaks(records, out, folders)
     write_distance(records, out, folders)
     write_curves(records, out, folders)
+    write_ablations(records, out, folders)
     print((out / "table.md").read_text())
 
 
