@@ -100,3 +100,8 @@ def assert_same_step(step_ours: th.Tensor, step_theirs: th.Tensor) -> None:
     assert step_theirs.norm() > 1e-3
     # Equal up to float rounding: the batch is summed in another order, which CG amplifies to ~1e-5.
     assert (step_ours - step_theirs).norm() < 1e-4 * step_theirs.norm()
+
+
+def pair_count(xs, ys) -> float:
+    """P(X > Y) by brute force over all pairs of runs, ties counting half."""
+    return sum((x > y) + 0.5 * (x == y) for x in xs for y in ys) / (len(xs) * len(ys))

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import pair_count
 
 from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
 from sb3_softconstraint.paper import TABLE1_ALGOS
@@ -408,7 +409,7 @@ def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_t
     ours = finals["softcon"][:3]
     assert f"| 3 | {np.mean(ours):.2f} +- {np.std(ours):.2f} |" in (snapshot / "table.md").read_text()
     improvement = json.loads((snapshot / "improvement.json").read_text())["methods"]["ppo"]["all"]
-    assert improvement["probability"] == pytest.approx(_pair_count(finals["softcon"][:3], finals["ppo"][:3]))
+    assert improvement["probability"] == pytest.approx(pair_count(finals["softcon"][:3], finals["ppo"][:3]))
     assert (snapshot / "curves_Hopper-v5.png").stat().st_size > 1000  # the curves read the runs under --out
     with pytest.raises(SystemExit, match="seeds 0, 1, 2, 3: pass some of those"):
         benchmark_main(["report", "--out", str(grid), "--seeds", "7", "--into", str(snapshot)])
@@ -466,11 +467,6 @@ def _record(algo, env, seed, final, variant="default", budget=1000):
     return {**spec.__dict__, "run_id": spec.run_id, "final_mean": float(final)}
 
 
-def _pair_count(xs, ys) -> float:
-    """P(X > Y) by brute force over all pairs of runs, ties counting half."""
-    return sum((x > y) + 0.5 * (x == y) for x in xs for y in ys) / (len(xs) * len(ys))
-
-
 def test_probability_of_improvement_is_the_share_of_winning_pairs(tmp_path):
     finals = {
         ("softcon", "Hopper-v5"): [30, 10, 50],
@@ -486,7 +482,7 @@ def test_probability_of_improvement_is_the_share_of_winning_pairs(tmp_path):
     for algo in ("pofd", "ppo"):
         for task, entry in result[algo]["tasks"].items():
             env = task.split("/")[0]
-            assert entry["probability"] == pytest.approx(_pair_count(finals["softcon", env], finals[algo, env]))
+            assert entry["probability"] == pytest.approx(pair_count(finals["softcon", env], finals[algo, env]))
             assert 0.0 <= entry["ci95"][0] <= entry["probability"] <= entry["ci95"][1] <= 1.0
     assert set(result["pofd"]["tasks"]) == {"Hopper-v5/1000", "Walker2d-v5/1000"} and set(result["ppo"]["tasks"]) == {
         "Hopper-v5/1000"
@@ -494,7 +490,7 @@ def test_probability_of_improvement_is_the_share_of_winning_pairs(tmp_path):
     assert result["pofd"]["tasks"]["Walker2d-v5/1000"]["probability"] == 1.0 and result["ppo"]["all"]["probability"] == 0.0
     # over both tasks: the first three runs of each on each task, the per-task probabilities averaged
     pofd_first = {env: finals["pofd", env][:3] for env in ("Hopper-v5", "Walker2d-v5")}
-    expected = np.mean([_pair_count(finals["softcon", env], pofd_first[env]) for env in pofd_first])
+    expected = np.mean([pair_count(finals["softcon", env], pofd_first[env]) for env in pofd_first])
     assert result["pofd"]["all"]["probability"] == pytest.approx(expected) and result["pofd"]["all"]["runs"] == [3, 3]
     table = (tmp_path / "improvement.md").read_text()
     assert "| PPO | " in table and "| POfD | " in table

@@ -7,6 +7,7 @@ from itertools import product
 
 import numpy as np
 import pytest
+from helpers import pair_count
 
 from sb3_softconstraint import Demonstrations
 from sb3_softconstraint.tools.benchmark.ablations import preset_setting, write_ablations
@@ -17,11 +18,6 @@ from sb3_softconstraint.tools.benchmark.run import RunSpec, build_specs, zoo_run
 def _record(algo, seed, final, variant, env="HalfCheetah-v5", budget=1000):
     spec = RunSpec(algo, env, seed, budget, variant)
     return {**spec.__dict__, "run_id": spec.run_id, "final_mean": float(final)}
-
-
-def _pair_count(xs, ys) -> float:
-    """P(X > Y) by brute force over all pairs of runs, ties counting half."""
-    return sum((x > y) + 0.5 * (x == y) for x in xs for y in ys) / (len(xs) * len(ys))
 
 
 def _write_log(folder, cases, mmd2):
@@ -80,10 +76,10 @@ def test_amount_rows_are_the_seeds_means_and_ours_against_each_baseline_is_the_s
     assert summary["ours_best"] == [1, 3]
     pofd = summary["improvement"]["pofd"]
     # the settings both ran, each with its first common number of seeds: 3 of ours and 2 of POfD
-    expected = np.mean([_pair_count(finals["softcon", n], finals["pofd", n][:2]) for n in (50, 1000)])
+    expected = np.mean([pair_count(finals["softcon", n], finals["pofd", n][:2]) for n in (50, 1000)])
     assert pofd["probability"] == pytest.approx(expected) and pofd["runs"] == [3, 2] and pofd["settings"] == 2
     pretrain = summary["improvement"]["pretrain"]
-    expected = np.mean([_pair_count(finals["softcon", n], finals["pretrain", n]) for n in (50, 1000, 5000)])
+    expected = np.mean([pair_count(finals["softcon", n], finals["pretrain", n]) for n in (50, 1000, 5000)])
     assert pretrain["probability"] == pytest.approx(expected)
     assert 0 <= pretrain["ci95"][0] <= pretrain["probability"] <= pretrain["ci95"][1] <= 1
     text = (tmp_path / "ablations.md").read_text()
@@ -131,7 +127,7 @@ def test_tolerance_and_annealing_rows_count_the_step_cases_in_each_runs_log(tmp_
     assert rows[1e-3, 2e-3]["tolerance_growth"] == pytest.approx((1 + 2e-3) ** 6)
     fixed, annealed = [2000, 2500.5], [3000, 2400, 2500.5]
     entry = annealing["annealed_vs_fixed"]["0.001"]
-    assert entry["probability"] == pytest.approx(_pair_count(annealed, fixed)) and entry["runs"] == [3, 2]
+    assert entry["probability"] == pytest.approx(pair_count(annealed, fixed)) and entry["runs"] == [3, 2]
     # epsilon = 0 trains what the tolerance preset trains: seed 0 ran in both and ended at the same return
     assert annealing["repeats"] == [{"d0": 1e-3, "seed": 0, "tolerance": 2000.0, "annealing": 2000.0}]
     assert "1 of 1 pairs end at the same final return, the largest difference is 0.0." in text

@@ -73,7 +73,7 @@ def preset_setting(variant: str) -> tuple[str, tuple[float, ...]] | None:
     return None
 
 
-def _setting_text(preset: str, setting: tuple[float, ...]) -> str:
+def _setting_text(setting: tuple[float, ...]) -> str:
     return ", ".join(f"{value:g}" for value in setting)
 
 
@@ -216,7 +216,7 @@ def _section(env: str, budget: int, summary: dict[str, Any]) -> list[str]:
             growth = f" | x{row['tolerance_growth']:.3f}" if "tolerance_growth" in row else (" | -" if extra else "")
             finals = " | ".join(_short(ours["finals"][seed]) if seed in ours["finals"] else "-" for seed in seeds)
             lines.append(
-                f"| {_setting_text(preset, tuple(row['setting']))}{growth} | {finals} | {_short(ours['mean'])} +- "
+                f"| {_setting_text(tuple(row['setting']))}{growth} | {finals} | {_short(ours['mean'])} +- "
                 f"{_short(ours['std'])} ({len(ours['finals'])}) | {cases} | {mmd2} |"
             )
         for d0, entry in summary.get("annealed_vs_fixed", {}).items():
@@ -241,7 +241,7 @@ def _section(env: str, budget: int, summary: dict[str, Any]) -> list[str]:
                 cells.append("-" if method is None else
                              f"{_short(method['mean'])} +- {_short(method['std'])} ({len(method['finals'])})")  # fmt: skip
             best = max(row["methods"], key=lambda algo: row["methods"][algo]["mean"])
-            lines.append(f"| {_setting_text(preset, tuple(row['setting']))} | " + " | ".join(cells)
+            lines.append(f"| {_setting_text(tuple(row['setting']))} | " + " | ".join(cells)
                          + f" | {METHOD_NAMES.get(best, best).split(' (')[0]} |")  # fmt: skip
         best, total = summary["ours_best"]
         lines += ["", f"Ours has the highest mean at {best} of the {total} settings it has run."]
@@ -286,7 +286,7 @@ def _plot(env: str, budget: int, summaries: list[dict[str, Any]], runs_of: dict[
                 length = min(len(steps) for steps, _ in runs)
                 mean = np.mean([values[:length] for _, values in runs], axis=0)
                 axis.plot(runs[0][0][:length], mean, label=f"{SETTING_NAMES[preset]} = "
-                          f"{_setting_text(preset, tuple(row['setting']))} ({len(runs)})")  # fmt: skip
+                          f"{_setting_text(tuple(row['setting']))} ({len(runs)})")  # fmt: skip
             axis.set(xlabel="environment steps", ylabel="evaluation return (dense)")
         axis.set_title(f"{preset} (paper {PAPER_FIGURES[preset]})", fontsize=10)
         if axis.get_legend_handles_labels()[0]:  # no curve where no run's evaluations are on this machine
