@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from sb3_softconstraint.paper import METHOD_NAMES
-from sb3_softconstraint.tools.benchmark.report import OURS, _evaluations, _short, improvement_interval, update_summary
+from sb3_softconstraint.tools.benchmark.report import OURS, evaluations_path, improvement_interval, rounded, update_summary
 
 #: the variant names ``build_specs`` gives each preset's runs, and the settings they carry
 PRESET_VARIANTS = {
@@ -214,10 +214,10 @@ def _section(env: str, budget: int, summary: dict[str, Any]) -> list[str]:
             else:
                 cases, mmd2 = "-", "-"
             growth = f" | x{row['tolerance_growth']:.3f}" if "tolerance_growth" in row else (" | -" if extra else "")
-            finals = " | ".join(_short(ours["finals"][seed]) if seed in ours["finals"] else "-" for seed in seeds)
+            finals = " | ".join(rounded(ours["finals"][seed]) if seed in ours["finals"] else "-" for seed in seeds)
             lines.append(
-                f"| {_setting_text(tuple(row['setting']))}{growth} | {finals} | {_short(ours['mean'])} +- "
-                f"{_short(ours['std'])} ({len(ours['finals'])}) | {cases} | {mmd2} |"
+                f"| {_setting_text(tuple(row['setting']))}{growth} | {finals} | {rounded(ours['mean'])} +- "
+                f"{rounded(ours['std'])} ({len(ours['finals'])}) | {cases} | {mmd2} |"
             )
         for d0, entry in summary.get("annealed_vs_fixed", {}).items():
             lines += ["", f"d_0 = {d0}: P(annealed > fixed) = {_interval(entry)} ({entry['runs'][0]} annealed runs, "
@@ -228,7 +228,7 @@ def _section(env: str, budget: int, summary: dict[str, Any]) -> list[str]:
             largest = max(abs(pair["tolerance"] - pair["annealing"]) for pair in repeats)
             lines += ["", f"The epsilon = 0 runs repeat the tolerance preset's runs of the same d_0 and seed: {same} of "
                       f"{len(repeats)} pairs end at the same final return, the largest difference is "
-                      f"{_short(largest)}."]  # fmt: skip
+                      f"{rounded(largest)}."]  # fmt: skip
     else:
         lines += [
             f"| {name} | " + " | ".join(METHOD_NAMES.get(algo, algo) for algo in algos) + " | highest mean |",
@@ -239,7 +239,7 @@ def _section(env: str, budget: int, summary: dict[str, Any]) -> list[str]:
             for algo in algos:
                 method = row["methods"].get(algo)
                 cells.append("-" if method is None else
-                             f"{_short(method['mean'])} +- {_short(method['std'])} ({len(method['finals'])})")  # fmt: skip
+                             f"{rounded(method['mean'])} +- {rounded(method['std'])} ({len(method['finals'])})")  # fmt: skip
             best = max(row["methods"], key=lambda algo: row["methods"][algo]["mean"])
             lines.append(f"| {_setting_text(tuple(row['setting']))} | " + " | ".join(cells)
                          + f" | {METHOD_NAMES.get(best, best).split(' (')[0]} |")  # fmt: skip
@@ -277,7 +277,7 @@ def _plot(env: str, budget: int, summaries: list[dict[str, Any]], runs_of: dict[
             for row in rows:
                 runs = []
                 for record in runs_of[preset][tuple(row["setting"])].get(OURS, {}).values():
-                    _, path = _evaluations(record, out, folders)
+                    _, path = evaluations_path(record, out, folders)
                     if path.exists():
                         data = np.load(path)
                         runs.append((data["timesteps"], data["results"].mean(axis=1)))

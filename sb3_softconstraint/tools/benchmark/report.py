@@ -76,7 +76,8 @@ def write_table(records: list[dict[str, Any]], out: Path) -> None:
     (out / "table.md").write_text("\n".join(lines) + "\n")
 
 
-def _short(value: float) -> str:
+def rounded(value: float) -> str:
+    """A return as the tables print it: one decimal below 100 in magnitude, none from there on."""
     return f"{value:.1f}" if abs(value) < 100 else f"{value:.0f}"
 
 
@@ -103,10 +104,10 @@ def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
         for algo, finals in sorted(methods.items(), key=lambda item: -np.mean(list(item[1].values()))):
             values = np.array(list(finals.values()))
             paper = PAPER_TABLE1.get(algo, {}).get(env) if variant == "default" else None
-            cells = " | ".join(_short(finals[seed]) if seed in finals else "-" for seed in seeds)
+            cells = " | ".join(rounded(finals[seed]) if seed in finals else "-" for seed in seeds)
             interval = f"{iqm[algo][0]:.2f} [{iqm[algo][1]:.2f}, {iqm[algo][2]:.2f}]" if algo in iqm else "-"
             lines.append(
-                f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {_short(values.mean())} +- {_short(values.std())} "
+                f"| {METHOD_NAMES.get(algo, algo)} | {cells} | {rounded(values.mean())} +- {rounded(values.std())} "
                 f"({len(values)}) | {interval} | {f'{paper[0]:.2f} +- {paper[1]:.2f}' if paper else '-'} |"
             )
         lines.append("")
@@ -317,7 +318,7 @@ def update_summary(record: dict[str, Any], out: Path, folders: dict[str, Path] |
     return summary if summary and summary["updates"] else None
 
 
-def _evaluations(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
+def evaluations_path(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
     """A run record's spec and where the zoo wrote its periodic evaluations (``evaluations.npz``) inside its run
     folder."""
     spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
@@ -400,11 +401,11 @@ def paired_table(pairs: dict[tuple[str, int, str, str], list[tuple[int, float, f
     for (env, budget, algo, variant), group in pairs.items():
         base, new = np.array([pair[1] for pair in group]), np.array([pair[2] for pair in group])
         difference = new - base
-        per_seed = ", ".join(f"s{seed}: {_short(value - ref)}" for seed, ref, value in group)
+        per_seed = ", ".join(f"s{seed}: {rounded(value - ref)}" for seed, ref, value in group)
         lines.append(
             f"| {env} | {budget:,} | {METHOD_NAMES.get(algo, algo)} | {variant} | {len(group)} "
-            f"| {_short(base.mean())} +- {_short(base.std())} | {_short(new.mean())} +- {_short(new.std())} "
-            f"| {_short(difference.mean())} +- {_short(difference.std())} | {int((difference > 0).sum())} of {len(group)} "
+            f"| {rounded(base.mean())} +- {rounded(base.std())} | {rounded(new.mean())} +- {rounded(new.std())} "
+            f"| {rounded(difference.mean())} +- {rounded(difference.std())} | {int((difference > 0).sum())} of {len(group)} "
             f"| {per_seed} |"
         )
     return "\n".join(lines) + "\n"
@@ -442,7 +443,7 @@ def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Pa
         for record in records:
             if record["env"] != env:
                 continue
-            spec, path = _evaluations(record, out, folders)
+            spec, path = evaluations_path(record, out, folders)
             if path.exists():
                 data = np.load(path)
                 label = METHOD_NAMES.get(spec.algo, spec.algo) + ("" if spec.variant == "default" else f" [{spec.variant}]")
@@ -482,7 +483,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
             continue
-        spec, path = _evaluations(record, out, folders)
+        spec, path = evaluations_path(record, out, folders)
         if not path.exists():
             continue
         data = np.load(path)
