@@ -20,7 +20,7 @@ def _log_both(folder):
             logger.record("time/total_timesteps", 2048 * update)
             logger.record("rollout/ep_len_mean", 10.0 + update)
             logger.record("rollout/ep_rew_mean", -0.25 * update)
-            logger.record("train/mmd2", 0.4 / update)
+            logger.record("train/mmd2", [0.4, 0.05, 0.2][update - 1])
             logger.record("train/tolerance", 0.04)
             logger.record("train/step_case", "recovery" if update < 3 else "constrained", exclude="tensorboard")
             logger.record("train/lagrange_nu", [0.0, 0.0, 2.5][update - 1])
@@ -72,7 +72,8 @@ def test_summary_counts_cases_line_search_and_active_constraint(tmp_path):
         assert summary["line_search_rejected"] == 1
         assert summary["line_search_mean_shrinks"] == pytest.approx(11 / 3)
         assert summary["constraint_active_fraction"] == pytest.approx(1 / 3)
-        assert summary["first_mmd2"] == pytest.approx(0.4) and summary["last_mmd2"] == pytest.approx(0.4 / 3, rel=5e-3)
+        assert summary["first_mmd2"] == pytest.approx(0.4) and summary["last_mmd2"] == pytest.approx(0.2)
+        assert summary["min_mmd2"] == pytest.approx(0.05)
 
 
 def test_one_run_plot_reads_episode_statistics_from_every_dump(tmp_path):

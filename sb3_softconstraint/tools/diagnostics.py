@@ -111,6 +111,8 @@ def summarise(log: Path) -> dict[str, Any]:
         "mean_cost_explained_variance": mean(values("train/cost_explained_variance")),
         "first_mmd2": mmd[0] if mmd else None,
         "last_mmd2": mmd[-1] if mmd else None,
+        # the closest any batch came to the demos: an annealed tolerance that grows past it changes the constraint
+        "min_mmd2": min(mmd) if mmd else None,
         "last_tolerance": tolerance[-1] if tolerance else None,
     }
 
