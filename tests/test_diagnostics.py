@@ -99,3 +99,45 @@ def test_one_run_plot_reads_episode_statistics_from_every_dump(tmp_path):
         logger.close()
     plot_progress(text, tmp_path / "one.png")
     assert (tmp_path / "one.png").stat().st_size > 0
+
+
+def _log_pofd(folder, accuracy, bonus):
+    """A POfD-like stdout log: the discriminator's accuracy and bonus per batch, no MMD^2."""
+    text = folder / "pofd.log"
+    with open(text, "w") as stream:
+        logger = Logger(str(folder), [HumanOutputFormat(stream)])
+        for batch, (right, extra) in enumerate(zip(accuracy, bonus, strict=True), start=1):
+            logger.record("time/total_timesteps", 2048 * batch)
+            logger.record("rollout/ep_rew_mean", -1.0)
+            logger.record("train/discriminator_accuracy", right)
+            logger.record("train/pofd_bonus_mean", extra)
+            logger.dump(2048 * batch)
+        logger.close()
+    return text
+
+
+def test_summary_finds_when_pofd_discriminator_separates(tmp_path):
+    # batches 1-4 break the run of separated batches (0.97 < 0.99 at batch 4); from batch 5 on, 10 in a row
+    accuracy = [0.8, 0.9, 0.995, 0.97] + [0.99, 1.0, 1.0, 0.999, 1.0, 1.0, 0.99, 1.0, 1.0, 1.0, 0.5]
+    bonus = [0.3] + [0.1] * 13 + [2e-4]
+    summary = summarise(_log_pofd(tmp_path, accuracy, bonus))
+    assert summary["updates"] == 15
+    assert summary["discriminator_separated_at"] == 5
+    assert summary["first_discriminator_accuracy"] == pytest.approx(0.8)
+    assert summary["first_pofd_bonus"] == pytest.approx(0.3) and summary["last_pofd_bonus"] == pytest.approx(2e-4)
+    assert summary["first_mmd2"] is None
+    # nine separated batches at the end are not ten: never separated
+    never = summarise(_log_pofd(tmp_path, [0.5] + [1.0] * 9, [0.1] * 10))
+    assert never["discriminator_separated_at"] is None
+    # an MMD method's log has no discriminator
+    text, _ = _log_both(tmp_path)
+    assert summarise(text)["discriminator_separated_at"] is None and summarise(text)["first_pofd_bonus"] is None
+
+
+def test_cli_summarises_a_pofd_log_and_refuses_to_plot_it(tmp_path):
+    log = _log_pofd(tmp_path, [0.5, 1.0], [0.2, 0.1])
+    command = [sys.executable, "-m", "sb3_softconstraint.tools.diagnostics", str(log)]
+    summary = subprocess.run(command + ["--summary"], capture_output=True, text=True, check=True).stdout
+    assert '"first_pofd_bonus": 0.2' in summary
+    failed = subprocess.run(command + ["--out", str(tmp_path / "x.png")], capture_output=True, text=True)
+    assert failed.returncode != 0 and "no train/mmd2 to plot" in failed.stderr

@@ -3,11 +3,13 @@
     sb3-softcon diagnostics runs/quickstart/InvertedDoublePendulum-v5_0/progress.csv --out run.png
     sb3-softcon diagnostics before/train.log after/train.log --labels before after --out cmp.png
     sb3-softcon diagnostics run/train.log --summary    # step cases, line search, nu > 0, ...
+    sb3-softcon diagnostics pofd_run/train.log --summary    # POfD: when its discriminator separates
 
 One run: top, MMD^2 of each batch against the demos and the annealed tolerance d_k, the update's step
 case marked underneath; bottom, the dense episode return (and the sparse one when logged). Several runs:
 MMD^2, mean episode length and dense return of each, side by side. A log is either SB3's ``progress.csv``
-or the text its stdout logger prints (the ``train.log`` of a benchmark run).
+or the text its stdout logger prints (the ``train.log`` of a benchmark run). ``--summary`` also reads
+POfD's logs, which have no MMD^2 but the discriminator's accuracy and bonus of every batch.
 """
 
 import argparse
@@ -22,6 +24,13 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+#: a row with one of these keys carries a batch's update: the MMD methods log train/mmd2, POfD its discriminator
+UPDATE_KEYS = ("train/mmd2", "train/discriminator_accuracy")
+#: POfD's discriminator has separated the agent's pairs from the demos' once its accuracy on the batch stays
+#: at or above SEPARATED_ACCURACY for SEPARATED_UPDATES batches in a row; its bonus then vanishes
+SEPARATED_ACCURACY = 0.99
+SEPARATED_UPDATES = 10
 
 CASE_COLOURS = {"recovery": "tab:red", "no_reward": "tab:orange", "constrained": "tab:blue", "trpo": "tab:green"}
 
@@ -59,8 +68,18 @@ def read_rows(log: Path) -> list[dict[str, str]]:
 
 
 def read_updates(log: Path) -> list[dict[str, str]]:
-    """Rows of a run's log that carry an update (``train/mmd2``)."""
-    return [row for row in read_rows(log) if row.get("train/mmd2")]
+    """Rows of a run's log that carry an update (``train/mmd2``, or POfD's ``train/discriminator_accuracy``)."""
+    return [row for row in read_rows(log) if any(row.get(key) for key in UPDATE_KEYS)]
+
+
+def separated_at(accuracy: list[float]) -> int | None:
+    """The first batch (counted from 1) from which the accuracy stays separated for SEPARATED_UPDATES batches."""
+    run = 0
+    for batch, value in enumerate(accuracy, start=1):
+        run = run + 1 if value >= SEPARATED_ACCURACY else 0
+        if run == SEPARATED_UPDATES:
+            return batch - SEPARATED_UPDATES + 1
+    return None
 
 
 def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str | None = None) -> None:
@@ -84,7 +103,12 @@ def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str |
 
 
 def summarise(log: Path) -> dict[str, Any]:
-    """Counts and means over a run's updates: step cases, line search, how often the MMD^2 constraint binds."""
+    """Counts and means over a run's updates: step cases, line search, how often the MMD^2 constraint binds.
+
+    For a POfD log also its discriminator: the first batch's accuracy, the batch from which it has separated
+    the agent's pairs from the demos' (``separated_at``; None if never) and the mean bonus -log D of the
+    first and the last batch (the reward it adds is ``pofd_coef`` times that).
+    """
     rows = read_updates(log)
 
     def values(key: str) -> list[float]:
@@ -98,6 +122,8 @@ def summarise(log: Path) -> dict[str, Any]:
     accepted = values("train/is_line_search_success")
     mmd = values("train/mmd2")
     tolerance = values("train/tolerance")
+    accuracy = values("train/discriminator_accuracy")
+    bonus = values("train/pofd_bonus_mean")
     return {
         "log": str(log),
         "updates": len(rows),
@@ -114,6 +140,10 @@ def summarise(log: Path) -> dict[str, Any]:
         # the closest any batch came to the demos: an annealed tolerance that grows past it changes the constraint
         "min_mmd2": min(mmd) if mmd else None,
         "last_tolerance": tolerance[-1] if tolerance else None,
+        "first_discriminator_accuracy": accuracy[0] if accuracy else None,
+        "discriminator_separated_at": separated_at(accuracy),
+        "first_pofd_bonus": bonus[0] if bonus else None,
+        "last_pofd_bonus": bonus[-1] if bonus else None,
     }
 
 
@@ -163,7 +193,9 @@ def main(argv: list[str] | None = None) -> None:
         if not log.is_file():
             parser.error(f"{log}: no such file; give a run's progress.csv or its stdout log")
         if not read_updates(log):
-            parser.error(f"{log}: no update rows with train/mmd2; is it a demo-guided run's log?")
+            parser.error(f"{log}: no update rows (train/mmd2 or train/discriminator_accuracy); is it a demo-guided run's log?")
+        if args.out is not None and not any(row.get("train/mmd2") for row in read_rows(log)):
+            parser.error(f"{log}: no train/mmd2 to plot (a POfD log?); drop --out and read it with --summary")
     if args.summary:
         print(json.dumps([summarise(log) for log in args.logs], indent=2))
     if args.out is None:
