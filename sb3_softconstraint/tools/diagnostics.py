@@ -106,7 +106,7 @@ def summarise(log: Path) -> dict[str, Any]:
     """Counts and means over a run's updates: step cases, line search, how often the MMD^2 constraint binds.
 
     For a POfD log also its discriminator: the first batch's accuracy, the batch from which it has separated
-    the agent's pairs from the demos' (``separated_at``; None if never) and the mean bonus -log D of the
+    the agent's pairs from the demos' (``discriminator_separated_at``; None if never) and the mean bonus -log D of the
     first and the last batch (the reward it adds is ``pofd_coef`` times that).
     """
     rows = read_updates(log)
@@ -192,9 +192,10 @@ def main(argv: list[str] | None = None) -> None:
     for log in args.logs:
         if not log.is_file():
             parser.error(f"{log}: no such file; give a run's progress.csv or its stdout log")
-        if not read_updates(log):
+        rows = read_rows(log)
+        if not any(row.get(key) for row in rows for key in UPDATE_KEYS):
             parser.error(f"{log}: no update rows (train/mmd2 or train/discriminator_accuracy); is it a demo-guided run's log?")
-        if args.out is not None and not any(row.get("train/mmd2") for row in read_rows(log)):
+        if args.out is not None and not any(row.get("train/mmd2") for row in rows):
             parser.error(f"{log}: no train/mmd2 to plot (a POfD log?); drop --out and read it with --summary")
     if args.summary:
         print(json.dumps([summarise(log) for log in args.logs], indent=2))
