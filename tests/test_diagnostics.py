@@ -74,6 +74,8 @@ def test_summary_counts_cases_line_search_and_active_constraint(tmp_path):
         assert summary["constraint_active_fraction"] == pytest.approx(1 / 3)
         assert summary["first_mmd2"] == pytest.approx(0.4) and summary["last_mmd2"] == pytest.approx(0.2)
         assert summary["min_mmd2"] == pytest.approx(0.05)
+        assert summary["last_ep_rew_mean"] == pytest.approx(-0.75)
+        assert summary["last_sparse_ep_rew_mean"] is None and summary["last_action_std"] is None
 
 
 def test_one_run_plot_reads_episode_statistics_from_every_dump(tmp_path):
@@ -108,7 +110,9 @@ def _log_pofd(folder, accuracy, bonus):
         logger = Logger(str(folder), [HumanOutputFormat(stream)])
         for batch, (right, extra) in enumerate(zip(accuracy, bonus, strict=True), start=1):
             logger.record("time/total_timesteps", 2048 * batch)
-            logger.record("rollout/ep_rew_mean", -1.0)
+            logger.record("rollout/ep_rew_mean", -1.0 * batch)
+            logger.record("rollout/sparse_ep_rew_mean", 0.5 * batch)
+            logger.record("train/std", 1.0 + 0.1 * batch)
             logger.record("train/discriminator_accuracy", right)
             logger.record("train/pofd_bonus_mean", extra)
             logger.dump(2048 * batch)
@@ -126,6 +130,10 @@ def test_summary_finds_when_pofd_discriminator_separates(tmp_path):
     assert summary["first_discriminator_accuracy"] == pytest.approx(0.8)
     assert summary["first_pofd_bonus"] == pytest.approx(0.3) and summary["last_pofd_bonus"] == pytest.approx(2e-4)
     assert summary["first_mmd2"] is None
+    # where the run ended: the last batch's episode returns and action std
+    assert summary["last_ep_rew_mean"] == pytest.approx(-15.0)
+    assert summary["last_sparse_ep_rew_mean"] == pytest.approx(7.5)
+    assert summary["last_action_std"] == pytest.approx(2.5)
     # nine separated batches at the end are not ten: never separated
     never = summarise(_log_pofd(tmp_path, [0.5] + [1.0] * 9, [0.1] * 10))
     assert never["discriminator_separated_at"] is None

@@ -108,6 +108,10 @@ def summarise(log: Path) -> dict[str, Any]:
     For a POfD log also its discriminator: the first batch's accuracy, the batch from which it has separated
     the agent's pairs from the demos' (``discriminator_separated_at``; None if never) and the mean bonus -log D of the
     first and the last batch (the reward it adds is ``pofd_coef`` times that).
+
+    Where the run ended: the last logged ``rollout/ep_rew_mean`` and ``rollout/sparse_ep_rew_mean`` (SB3 averages
+    both over the last ``stats_window_size`` training episodes, 100 by default) and the policy's mean action
+    standard deviation ``train/std`` after its last update (None where a log has no such key).
     """
     rows = read_updates(log)
 
@@ -124,6 +128,11 @@ def summarise(log: Path) -> dict[str, Any]:
     tolerance = values("train/tolerance")
     accuracy = values("train/discriminator_accuracy")
     bonus = values("train/pofd_bonus_mean")
+
+    def last(key: str) -> float | None:
+        logged = values(key)
+        return logged[-1] if logged else None
+
     return {
         "log": str(log),
         "updates": len(rows),
@@ -144,6 +153,9 @@ def summarise(log: Path) -> dict[str, Any]:
         "discriminator_separated_at": separated_at(accuracy),
         "first_pofd_bonus": bonus[0] if bonus else None,
         "last_pofd_bonus": bonus[-1] if bonus else None,
+        "last_ep_rew_mean": last("rollout/ep_rew_mean"),
+        "last_sparse_ep_rew_mean": last("rollout/sparse_ep_rew_mean"),
+        "last_action_std": last("train/std"),
     }
 
 
