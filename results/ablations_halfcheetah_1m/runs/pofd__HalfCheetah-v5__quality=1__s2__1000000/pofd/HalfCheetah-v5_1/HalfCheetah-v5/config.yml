@@ -1,0 +1,41 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 128
+  - - callback
+    - sb3_softconstraint.envs.SparseReturnLogger
+  - - cg_damping
+    - 0.1
+  - - cg_max_steps
+    - 25
+  - - demos
+    - results/ablations_halfcheetah_1m/demos/HalfCheetah-v5/quality_1_seed2.npz
+  - - discriminator_learning_rate
+    - 0.0003
+  - - discriminator_steps
+    - 10
+  - - env_wrapper
+    - sb3_softconstraint.envs.SparseReward
+  - - gae_lambda
+    - 0.95
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.001
+  - - n_critic_updates
+    - 20
+  - - n_envs
+    - 2
+  - - n_steps
+    - 1024
+  - - n_timesteps
+    - 1000000.0
+  - - normalize
+    - true
+  - - pofd_coef
+    - 0.1
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[300, 400], activation_fn=nn.Tanh)
+  - - target_kl
+    - 0.01
