@@ -67,9 +67,14 @@ def read_rows(log: Path) -> list[dict[str, str]]:
     return _stdout_tables(log)
 
 
+def carries_update(row: dict[str, str]) -> bool:
+    """Whether a row of a run's log carries an update (``train/mmd2``, or POfD's ``train/discriminator_accuracy``)."""
+    return any(row.get(key) for key in UPDATE_KEYS)
+
+
 def read_updates(log: Path) -> list[dict[str, str]]:
-    """Rows of a run's log that carry an update (``train/mmd2``, or POfD's ``train/discriminator_accuracy``)."""
-    return [row for row in read_rows(log) if any(row.get(key) for key in UPDATE_KEYS)]
+    """Rows of a run's log that carry an update (:func:`carries_update`)."""
+    return [row for row in read_rows(log) if carries_update(row)]
 
 
 def separated_at(accuracy: list[float]) -> int | None:
@@ -125,9 +130,11 @@ def summarise(log: Path) -> dict[str, Any]:
     shrinks = values("train/line_search_shrinks")
     accepted = values("train/is_line_search_success")
     mmd = values("train/mmd2")
-    tolerance = values("train/tolerance")
     accuracy = values("train/discriminator_accuracy")
-    bonus = values("train/pofd_bonus_mean")
+
+    def first(key: str) -> float | None:
+        logged = values(key)
+        return logged[0] if logged else None
 
     def last(key: str) -> float | None:
         logged = values(key)
@@ -138,21 +145,21 @@ def summarise(log: Path) -> dict[str, Any]:
         "updates": len(rows),
         "step_cases": dict(Counter(row.get("train/step_case", "") for row in rows)),
         "line_search_rejected": int(sum(1 for a in accepted if a == 0)),
-        "line_search_mean_shrinks": float(np.mean(shrinks)) if shrinks else None,
+        "line_search_mean_shrinks": mean(shrinks),
         # nu > 0: the linearised MMD^2 constraint is active at the step's optimum; of the updates that solved the
         # dual (SoftConstraintTRPO, batches with reward)
         "constraint_active_fraction": float(np.mean([n > 0 for n in nu])) if nu else None,
         "mean_kl": mean(values("train/kl_divergence_loss")),
         "mean_cost_explained_variance": mean(values("train/cost_explained_variance")),
-        "first_mmd2": mmd[0] if mmd else None,
-        "last_mmd2": mmd[-1] if mmd else None,
+        "first_mmd2": first("train/mmd2"),
+        "last_mmd2": last("train/mmd2"),
         # the closest any batch came to the demos: an annealed tolerance that grows past it changes the constraint
         "min_mmd2": min(mmd) if mmd else None,
-        "last_tolerance": tolerance[-1] if tolerance else None,
-        "first_discriminator_accuracy": accuracy[0] if accuracy else None,
+        "last_tolerance": last("train/tolerance"),
+        "first_discriminator_accuracy": first("train/discriminator_accuracy"),
         "discriminator_separated_at": separated_at(accuracy),
-        "first_pofd_bonus": bonus[0] if bonus else None,
-        "last_pofd_bonus": bonus[-1] if bonus else None,
+        "first_pofd_bonus": first("train/pofd_bonus_mean"),
+        "last_pofd_bonus": last("train/pofd_bonus_mean"),
         "last_ep_rew_mean": last("rollout/ep_rew_mean"),
         "last_sparse_ep_rew_mean": last("rollout/sparse_ep_rew_mean"),
         "last_action_std": last("train/std"),
@@ -205,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
         if not log.is_file():
             parser.error(f"{log}: no such file; give a run's progress.csv or its stdout log")
         rows = read_rows(log)
-        if not any(row.get(key) for row in rows for key in UPDATE_KEYS):
+        if not any(carries_update(row) for row in rows):
             parser.error(f"{log}: no update rows (train/mmd2 or train/discriminator_accuracy); is it a demo-guided run's log?")
         if args.out is not None and not any(row.get("train/mmd2") for row in rows):
             parser.error(f"{log}: no train/mmd2 to plot (a POfD log?); drop --out and read it with --summary")
