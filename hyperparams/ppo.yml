@@ -14,7 +14,9 @@ common: &common
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[300, 400], activation_fn=nn.Tanh)"
   env_wrapper: sb3_softconstraint.envs.SparseReward
-  callback: sb3_softconstraint.envs.SparseReturnLogger
+  callback:                    # rollout/sparse_ep_rew_mean beside the dense ep_rew_mean; SB3 progress.csv
+    - sb3_softconstraint.envs.SparseReturnLogger
+    - sb3_softconstraint.zoo.callbacks.ProgressCSV
 
 MountainCarContinuous-v0:  # S1: +1 on reaching the goal
   <<: *common

@@ -17,7 +17,9 @@ common: &common
   target_kl: 0.01              # delta, the KL trust region (paper Sec. 5.1 lineage: TRPO's 0.01)
   policy_kwargs: "dict(net_arch=[300, 400], activation_fn=nn.Tanh)"
   env_wrapper: sb3_softconstraint.envs.SparseReward     # sparse reward to learn from, dense return in every log
-  callback: sb3_softconstraint.envs.SparseReturnLogger  # rollout/sparse_ep_rew_mean beside the dense ep_rew_mean
+  callback:                    # rollout/sparse_ep_rew_mean beside the dense ep_rew_mean; SB3 progress.csv
+    - sb3_softconstraint.envs.SparseReturnLogger
+    - sb3_softconstraint.zoo.callbacks.ProgressCSV
 
 # This algorithm's own settings, the same on every task.
 method: &method

@@ -16,6 +16,8 @@ from sb3_softconstraint.common.guided import (
     LinearisedProblem,
     StepProposal,
     fixed_demo_subset,
+    mean_sparse_return,
+    release_threshold,
 )
 from sb3_softconstraint.common.mmd import mean_kernel
 from sb3_softconstraint.common.parameter_docs import document_parameters
@@ -26,6 +28,9 @@ SelfSoftConstraintTRPO = TypeVar("SelfSoftConstraintTRPO", bound="SoftConstraint
 TOLERANCE_SCALES = ("initial", "absolute", "demos")
 #: what a batch without any reward does: the recovery step, no step, or the linearised problem's step with g = 0
 NO_REWARD_STEPS = ("recovery", "none", "constrained")
+#: what ``tolerance_growth`` is counted per: an update (paper eq. 4) or an environment step
+GROWTH_UNITS = ("update", "step")
+AGENT_ACTIONS = ("sampled", "mean")
 
 
 @document_parameters
@@ -60,7 +65,20 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         spacing) cannot give d_0 <= 0. The default 0.04 gives d_0 = 0.050 on Hopper-v5 and 0.052 on
         HalfCheetah-v5 with the demos' bandwidth; it was chosen against 0.01 and 0.1 on those two tasks (the paired
         comparisons of docs/report/phase1.md)
-    :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
+    :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per ``tolerance_growth_unit``
+    :param tolerance_growth_unit: ``"update"`` (default, the paper's eq. 4) or ``"step"``: epsilon per environment
+        step, d_{k+1} = d_k (1 + epsilon)^(steps of the update), so that the budget, not the batch size, sets how far
+        d_k grows (a departure from the paper)
+    :param release_return: the sparse episode return at which the demonstrations stop binding (a departure from the
+        paper): once the mean of the last ``stats_window_size`` training episodes reaches it, d_k doubles every
+        update. A number, ``"demos"`` (the shipped demonstration's own sparse return, from its manifest) or None
+        (default: never)
+    :param checked_constraint: judge each line-search point by the batch's MMD^2 reweighted by the candidate's
+        likelihood ratios (:class:`~sb3_softconstraint.common.mmd.ReweightedMMD2`) instead of the linearised
+        prediction b.x (a departure from the paper); logged as ``train/reweighted_mmd2_change``. Default False
+    :param agent_actions: the actions in the agent's pairs: ``"sampled"`` (default, the executed Gaussian samples) or
+        ``"mean"`` (the policy's mean action, noise-free like the demos'; b then adds the gradient through the mean
+        action, a departure from the paper)
     :param tolerance_scale: ``"demos"`` (default), ``"initial"`` or ``"absolute"``, how ``tolerance`` is read.
         Relative scales exist because MMD^2 values depend on the task, the features and the bandwidth: on Hopper
         a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory demo, above the
@@ -98,6 +116,10 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         tolerance_growth: float = 1e-3,
         tolerance_scale: str = "demos",
         no_reward_step: str = "recovery",
+        tolerance_growth_unit: str = "update",
+        release_return: float | str | None = None,
+        checked_constraint: bool = False,
+        agent_actions: str = "sampled",
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -140,6 +162,15 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             raise ValueError(f"tolerance must be >= 0, got {tolerance}")
         if not tolerance_growth >= 0:
             raise ValueError(f"tolerance_growth (epsilon) must be >= 0, got {tolerance_growth}")
+        if tolerance_growth_unit not in GROWTH_UNITS:
+            raise ValueError(f"tolerance_growth_unit must be one of {GROWTH_UNITS}, got {tolerance_growth_unit!r}")
+        release_threshold(release_return, None)  # the value's type, checked before any demos are read
+        self.tolerance_growth_unit = tolerance_growth_unit
+        self.release_return = release_return
+        self.checked_constraint = checked_constraint
+        if agent_actions not in AGENT_ACTIONS:
+            raise ValueError(f"agent_actions must be one of {AGENT_ACTIONS}, got {agent_actions!r}")
+        self.agent_actions = agent_actions
         # Set before the base constructor, which builds the model and checks the demos.
         self.tolerance = tolerance
         self.tolerance_growth = tolerance_growth
@@ -198,7 +229,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         if not problem.has_reward:
             proposal = self._no_reward_proposal(problem, violation)
             proposal.info.update(info)
-            return proposal
+            return self._checked(proposal)
 
         # v = H^-1 g and w = H^-1 b, sharing each Fisher product.
         problem.solve_v_and_w()
@@ -209,7 +240,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             # No point of the trust region satisfies the linearised constraint (paper eq. recovery).
             proposal = self._recovery_proposal(problem)
             proposal.info.update(info)
-            return proposal
+            return self._checked(proposal)
 
         # The dual's solution x = (v - nu w) / lambda (paper eq. solution), or TRPO's step where the
         # constraint does not bind. CPO's line-search rule (DESIGN §3, see line_search_accepts): KL <= delta,
@@ -217,7 +248,13 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         # while it is violated the linearised optimum may lower the reward surrogate.
         accept = partial(line_search_accepts, step.case, c=violation, delta=delta)
         direction = step.alpha * problem.v + step.beta * problem.w
-        return StepProposal(direction, accept, step.case, info)
+        return self._checked(StepProposal(direction, accept, step.case, info))
+
+    def _checked(self, proposal: StepProposal) -> StepProposal:
+        """With ``checked_constraint``, the proposal's line search reads the reweighted MMD^2 instead of b.x."""
+        if self.checked_constraint and proposal.direction is not None:
+            proposal.check = self._reweighted_mmd2_change()
+        return proposal
 
     def _no_reward_proposal(self, problem: LinearisedProblem, violation: float) -> StepProposal:
         """The step of a batch without any reward (g = 0), by ``no_reward_step``; its case is ``"no_reward"``."""
@@ -311,9 +348,18 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         return first_mmd2
 
     def _after_update(self) -> None:
-        # Soft constraint: the tolerance grows every update (paper eq. 4).
+        # Soft constraint: the tolerance grows every update (paper eq. 4), or by epsilon per environment step.
         assert self.current_tolerance_ is not None
-        self.current_tolerance_ *= 1.0 + self.tolerance_growth
+        steps = self.n_steps * self.env.num_envs if self.tolerance_growth_unit == "step" else 1
+        self.current_tolerance_ *= (1.0 + self.tolerance_growth) ** steps
+        threshold = release_threshold(self.release_return, self._resolve_demos())
+        if threshold is not None:
+            sparse_return = mean_sparse_return(self.ep_info_buffer)
+            released = sparse_return is not None and sparse_return >= threshold
+            # Once the agent does better than the demonstrations on its own reward, they stop binding.
+            if released:
+                self.current_tolerance_ *= 2.0
+            self.logger.record("train/released", float(released))
 
     def learn(
         self: SelfSoftConstraintTRPO,

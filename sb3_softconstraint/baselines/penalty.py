@@ -7,7 +7,15 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_softconstraint.common.guided import DemoFeatures, DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import (
+    DemoFeatures,
+    DemoGuidedTRPO,
+    DemoSource,
+    LinearisedProblem,
+    StepProposal,
+    mean_sparse_return,
+    release_threshold,
+)
 from sb3_softconstraint.common.parameter_docs import document_parameters
 
 PENALTY_SCHEDULES = ("constant", "exponential", "linear")
@@ -30,6 +38,10 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
     :param penalty_schedule: ``"constant"``, ``"exponential"`` or ``"linear"`` (see above)
     :param penalty_decay: factor per update of the exponential schedule
     :param penalty_anneal_updates: updates until lambda reaches 0 in the linear schedule
+    :param release_return: the sparse episode return at which the demonstrations stop binding (a departure from the
+        paper): once the mean of the last ``stats_window_size`` training episodes reaches it, lambda halves every
+        update on top of its schedule. A number, ``"demos"`` (the shipped demonstration's own sparse return) or
+        None (default: never)
     """
 
     def __init__(
@@ -42,6 +54,7 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         penalty_schedule: str = "constant",
         penalty_decay: float = 0.99,
         penalty_anneal_updates: int = 500,
+        release_return: float | str | None = None,
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -84,6 +97,10 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         self.penalty_schedule = penalty_schedule
         self.penalty_decay = penalty_decay
         self.penalty_anneal_updates = penalty_anneal_updates
+        release_threshold(release_return, None)  # the value's type, checked before any demos are read
+        self.release_return = release_return
+        # the factor the release has applied to lambda so far (1 until the agent passes release_return)
+        self.release_scale_ = 1.0
         super().__init__(
             policy,
             env,
@@ -127,10 +144,10 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
     def penalty_at(self, n_updates: int) -> float:
         """lambda after ``n_updates`` updates (derived from the saved update count, so loading keeps it)."""
         if self.penalty_schedule == "exponential":
-            return self.penalty_coef * self.penalty_decay**n_updates
+            return self.release_scale_ * self.penalty_coef * self.penalty_decay**n_updates
         if self.penalty_schedule == "linear":
-            return self.penalty_coef * max(0.0, 1.0 - n_updates / self.penalty_anneal_updates)
-        return self.penalty_coef
+            return self.release_scale_ * self.penalty_coef * max(0.0, 1.0 - n_updates / self.penalty_anneal_updates)
+        return self.release_scale_ * self.penalty_coef
 
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
         lam = self.penalty_at(self._n_updates)
@@ -139,6 +156,16 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         )
         proposal.info["penalty_coef"] = lam
         return proposal
+
+    def _after_update(self) -> None:
+        threshold = release_threshold(self.release_return, self._resolve_demos())
+        if threshold is not None:
+            sparse_return = mean_sparse_return(self.ep_info_buffer)
+            released = sparse_return is not None and sparse_return >= threshold
+            # Once the agent does better than the demonstrations on its own reward, they stop binding.
+            if released:
+                self.release_scale_ *= 0.5
+            self.logger.record("train/released", float(released))
 
 
 @document_parameters
@@ -153,6 +180,10 @@ class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
     :param penalty_schedule: ``"exponential"`` (default), ``"linear"`` or ``"constant"`` (see :class:`MMDPenaltyTRPO`)
     :param penalty_decay: factor per update of the exponential schedule
     :param penalty_anneal_updates: updates until lambda reaches 0 in the linear schedule
+    :param release_return: the sparse episode return at which the demonstrations stop binding (a departure from the
+        paper): once the mean of the last ``stats_window_size`` training episodes reaches it, lambda halves every
+        update on top of its schedule. A number, ``"demos"`` (the shipped demonstration's own sparse return) or
+        None (default: never)
     """
 
     def __init__(
@@ -165,6 +196,7 @@ class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
         penalty_schedule: str = "exponential",
         penalty_decay: float = 0.99,
         penalty_anneal_updates: int = 500,
+        release_return: float | str | None = None,
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -208,6 +240,7 @@ class AnnealedMMDPenaltyTRPO(MMDPenaltyTRPO):
             penalty_schedule=penalty_schedule,
             penalty_decay=penalty_decay,
             penalty_anneal_updates=penalty_anneal_updates,
+            release_return=release_return,
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,

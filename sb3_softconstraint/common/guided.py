@@ -31,10 +31,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_softconstraint import shipped
 from sb3_softconstraint.common.buffers import CostRolloutBuffer
 from sb3_softconstraint.common.demos import Demonstrations
 from sb3_softconstraint.common.fisher import CG_START_SCALE, AutogradFisher, MlpFisher, batched_conjugate_gradient
-from sb3_softconstraint.common.mmd import median_bandwidth, mmd2, witness
+from sb3_softconstraint.common.mmd import ReweightedMMD2, median_bandwidth, mmd2, witness
 from sb3_softconstraint.common.parameter_docs import document_parameters
 from sb3_softconstraint.common.rollouts import has_lean_forward, rollout_forward
 from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
@@ -154,8 +155,10 @@ class LinearisedProblem:
 class StepProposal:
     """A step x (flat, over the actor parameters) and the rule the line search accepts a point with.
 
-    ``accept(reward_gain, cost_change, kl)`` sees the surrogate changes at a trial point.
-    ``info`` holds diagnostics logged under ``train/``. ``direction=None``: no step, theta_k is kept and the line
+    ``accept(reward_gain, cost_change, kl)`` sees the surrogate changes at a trial point; with ``check`` given,
+    ``cost_change`` is ``check()`` at that point instead (an estimate of the change of MMD^2 that replaces the
+    linearised one, see :meth:`DemoGuidedTRPO._reweighted_mmd2_change`). ``info`` holds diagnostics logged under
+    ``train/``. ``direction=None``: no step, theta_k is kept and the line
     search is not run. ``recovery``: the step is the recovery step (logged as ``train/recovery``).
     """
 
@@ -164,6 +167,42 @@ class StepProposal:
     case: str
     info: dict[str, float] = field(default_factory=dict)
     recovery: bool = False
+    check: Callable[[], float] | None = None
+
+
+def mean_sparse_return(episodes: Any) -> float | None:
+    """The mean sparse return (``"sparse_r"``, written by :class:`~sb3_softconstraint.envs.SparseReward`) of the
+    episodes in SB3's ``ep_info_buffer``; None when none of them has one."""
+    sparse = [info["sparse_r"] for info in episodes or [] if "sparse_r" in info]
+    return float(np.mean(sparse)) if sparse else None
+
+
+def release_threshold(release_return: float | str | None, demos: Demonstrations | None) -> float | None:
+    """The sparse episode return of ``release_return``: a number as it is, ``"demos"`` the mean sparse return that the
+    shipped demonstration's manifest records, None none. With ``demos=None`` only the value's type is checked."""
+    if release_return is None:
+        return None
+    if isinstance(release_return, str):
+        if release_return != "demos":
+            raise ValueError(f"release_return must be a number, 'demos' or None, got {release_return!r}")
+        if demos is None:
+            return None
+        handle = shipped.demo_handle(demos.source) if demos.source is not None else None
+        if handle is None:
+            raise ValueError(
+                "release_return='demos' reads the sparse return from a shipped demonstration's manifest, but these "
+                f"demonstrations ({demos.source!r}) are not shipped ones: give their sparse episode return as a number"
+            )
+        env_id, kind = handle.split("/")
+        returns = shipped.manifest(env_id)[kind].get("sparse_returns")
+        if not returns:
+            raise ValueError(f"the manifest of {handle} records no sparse returns: give release_return as a number")
+        return float(np.mean(returns))
+    if isinstance(release_return, bool) or not isinstance(release_return, int | float | np.integer | np.floating):
+        raise ValueError(f"release_return must be a number, 'demos' or None, got {release_return!r}")
+    if not np.isfinite(release_return):
+        raise ValueError(f"release_return must be finite, got {release_return}")
+    return float(release_return)
 
 
 def fixed_demo_subset(features: th.Tensor, cap: int = DEMO_REFERENCE_SAMPLES) -> th.Tensor:
@@ -209,6 +248,9 @@ class DemoGuidedTRPO(TRPO):
     uses_mmd: ClassVar[bool] = True
     #: whether the algorithm compares (s, a) features of the batch with the demos' (MMD^2, a discriminator)
     uses_features: ClassVar[bool] = True
+    #: the actions in the agent's pairs: ``"sampled"`` (the buffer's) or ``"mean"`` (the policy's mean action, so
+    #: that the exploration noise the demos do not have is not charged; see :meth:`_pathwise_cost`)
+    agent_actions: str = "sampled"
 
     def __init__(
         self,
@@ -375,7 +417,16 @@ class DemoGuidedTRPO(TRPO):
     def _excluded_save_params(self) -> list[str]:
         # The demo arrays stay out of every checkpoint; ``demos_reference`` keeps where they came from.
         # The generators are seeded again from ``seed`` by ``_setup_model`` on load.
-        return [*super()._excluded_save_params(), "demos", "_demo_data", "_numpy_rng", "_torch_rng"]
+        # The last batch's MMD^2 sample is the update's scratch.
+        return [
+            *super()._excluded_save_params(),
+            "demos",
+            "_demo_data",
+            "_numpy_rng",
+            "_torch_rng",
+            "_guidance_sample",
+            "_feature_standardiser",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, torch_vars = super()._get_torch_save_params()
@@ -537,30 +588,52 @@ class DemoGuidedTRPO(TRPO):
         floor = th.clamp(std.median() * 0.1, min=1e-6)
         return mean, th.clamp(std, min=float(floor))
 
+    def _subsample_index(self, n: int, cap: int | None) -> th.Tensor | None:
+        """The rows of a ``cap``-row subsample of ``n`` rows, drawn uniformly without replacement; None (all of them,
+        in order) under the cap."""
+        if cap is None or n <= cap:
+            return None
+        return th.randperm(n, generator=self._torch_rng, device=self._torch_rng.device)[:cap].to(self.device)
+
     def _subsample(self, features: th.Tensor, cap: int | None) -> th.Tensor:
         """``cap`` rows drawn uniformly without replacement (all of them, in order, under the cap)."""
-        if cap is None or len(features) <= cap:
-            return features
-        index = th.randperm(len(features), generator=self._torch_rng, device=self._torch_rng.device)[:cap]
-        return features[index.to(features.device)]
+        index = self._subsample_index(len(features), cap)
+        return features if index is None else features[index]
 
     def _standardised_features(self) -> tuple[th.Tensor, th.Tensor]:
         """(agent features of the buffer in time-major order, demo features), standardised by the demos."""
         buffer = self.rollout_buffer
         demo_x = self._demo_features(self._resolve_demos())
-        agent_x = self._features(
-            obs_as_tensor(buffer.flat_view("observations"), self.device),
-            th.as_tensor(buffer.flat_view("actions"), device=self.device),
-        )
+        obs = obs_as_tensor(buffer.flat_view("observations"), self.device)
+        if self.agent_actions == "mean":
+            with th.no_grad():
+                actions = self.policy.get_distribution(obs).mode()
+        else:
+            actions = th.as_tensor(buffer.flat_view("actions"), device=self.device)
+        agent_x = self._features(obs, actions)
         mean, std = self._standardiser(demo_x)
+        self._feature_standardiser = (mean, std)
         return (agent_x - mean) / std, (demo_x - mean) / std
+
+    def _pathwise_cost(self, obs: th.Tensor) -> th.Tensor:
+        """With ``agent_actions="mean"``: mean_t 2 f(s_t, mu_theta(s_t)), f this batch's witness held fixed. Its
+        gradient is the part of the gradient of MMD^2 that moves through the mean action itself; the likelihood-ratio
+        term of the cost advantages carries the part through the states the policy visits."""
+        agent_sub, demo_sub = self._guidance_sample[:2]
+        mean, std = self._feature_standardiser
+        points = (self._features(obs, self.policy.get_distribution(obs).mode()) - mean) / std
+        return 2.0 * witness(points, agent_sub, demo_sub, self.kernel_bandwidth_).double().mean()
 
     def _compute_guidance(self) -> float:
         """Measure MMD^2 of the batch against the demos and write the per-step cost 2 f(x_t) into the buffer."""
         buffer = self.rollout_buffer
         agent_x, demo_x = self._standardised_features()
         demo_sub = self._subsample(demo_x, self.mmd_max_demo_samples)
-        agent_sub = self._subsample(agent_x, self.mmd_max_batch_samples)
+        agent_index = self._subsample_index(len(agent_x), self.mmd_max_batch_samples)
+        agent_sub = agent_x if agent_index is None else agent_x[agent_index]
+        # What the reweighted MMD^2 of a line-search candidate needs, in the buffer's time-major order (get() later
+        # reorders the buffer).
+        self._guidance_sample = (agent_sub, demo_sub, agent_index, buffer.observations, buffer.actions, buffer.episode_starts)
         if self.kernel_bandwidth_ is None:
             if self.bandwidth is None:
                 self.kernel_bandwidth_ = [median_bandwidth(agent_sub, demo_sub, generator=self._torch_rng)]
@@ -685,11 +758,16 @@ class DemoGuidedTRPO(TRPO):
         # Centred, not rescaled: b keeps the units of MMD^2 so that b.x predicts its change.
         cost_advantages = data.cost_advantages - data.cost_advantages.mean()
 
+        pathwise = self.uses_mmd and self.agent_actions == "mean"
+
         def surrogates() -> tuple[th.Tensor, th.Tensor, th.Tensor]:
             distribution = self.policy.get_distribution(data.observations)
             ratio = th.exp(distribution.log_prob(actions) - data.old_log_prob)
             kl = kl_divergence(distribution, old_distribution).mean()
-            return (advantages * ratio).mean(), (cost_advantages * ratio).mean(), kl
+            cost = (cost_advantages * ratio).mean()
+            if pathwise:
+                cost = cost + self._pathwise_cost(data.observations).to(cost.dtype)
+            return (advantages * ratio).mean(), cost, kl
 
         reward_objective, cost_objective, kl_div = surrogates()
         self.policy.optimizer.zero_grad()
@@ -752,14 +830,74 @@ class DemoGuidedTRPO(TRPO):
                     param.copy_(original_param + coefficient * proposal.direction[start : start + n].view_as(param))
                     start += n
                 reward_gain, cost_change, kl = problem.evaluate()
-                if np.isfinite(kl) and proposal.accept(reward_gain, cost_change, kl):
+                checked = proposal.check() if proposal.check is not None and np.isfinite(kl) else cost_change
+                if np.isfinite(kl) and proposal.accept(reward_gain, checked, kl):
                     self.logger.record("train/reward_surrogate_gain", reward_gain)
                     self.logger.record("train/predicted_mmd2_change", cost_change)
+                    if proposal.check is not None:
+                        self.logger.record("train/reweighted_mmd2_change", checked)
                     return True, shrinks, kl
                 coefficient *= self.line_search_shrinking_factor
             for param, original_param in zip(params, original, strict=True):
                 param.copy_(original_param)
         return False, self.line_search_max_iter, 0.0
+
+    def _reweighted_mmd2_change(self) -> Callable[[], float]:
+        """A function giving, at the current actor parameters theta, the change of this batch's MMD^2 against the
+        demos when each pair (s_t, a_t) is reweighted by the product of pi_theta(a | s) / pi_k(a | s) over the steps
+        of its episode up to t, at most 1 / (1 - cost_gamma) of them (:class:`~sb3_softconstraint.common.mmd.
+        ReweightedMMD2`): an estimate of a candidate's MMD^2 from the current batch, without new rollouts. Unlike
+        b.x it keeps the second-order term of MMD^2 in the agent's distribution. With ``agent_actions="mean"`` the
+        pairs hold the candidate's mean actions and the product stops before step t. Call after
+        :meth:`_compute_guidance`.
+        """
+        agent_sub, demo_sub, index, obs, actions, episode_starts = self._guidance_sample
+        n_steps, n_envs = episode_starts.shape
+        obs = obs_as_tensor(obs.reshape(n_steps * n_envs, *obs.shape[2:]), self.device)
+        actions = th.as_tensor(actions.reshape(n_steps * n_envs, *actions.shape[2:]), device=self.device)
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        window = max(1, round(1.0 / (1.0 - self.cost_gamma))) if self.cost_gamma < 1 else n_steps
+        # For each step, the first step of its window: the later of its episode's first step and t - window + 1.
+        steps = np.arange(n_steps)[:, None]
+        starts = np.where(np.asarray(episode_starts, dtype=bool), steps, 0)
+        first = np.maximum(np.maximum.accumulate(starts, axis=0), steps - window + 1)
+        first = th.as_tensor(first * n_envs + np.arange(n_envs), device=self.device).flatten()
+        reweighted = ReweightedMMD2(agent_sub, demo_sub, self.kernel_bandwidth_, unbiased=self.mmd_estimator == "unbiased")
+
+        def log_prob() -> th.Tensor:
+            with th.no_grad():
+                return self.policy.get_distribution(obs).log_prob(actions).double()
+
+        log_prob_k = log_prob()
+        mmd2_k = reweighted(th.ones(len(agent_sub), dtype=th.float64, device=self.device))
+        mean_actions = self.agent_actions == "mean"
+        if mean_actions:
+            pair_obs = obs if index is None else obs[index]
+            standard_mean, standard_std = self._feature_standardiser
+
+        def change() -> float:
+            # a window's sum as a difference of cumulative sums over the time-major rows (t * n_envs + env)
+            log_ratio = (log_prob() - log_prob_k).reshape(n_steps, n_envs)
+            cumulative = th.cat([th.zeros(1, n_envs, dtype=th.float64, device=self.device), log_ratio.cumsum(0)]).flatten()
+            log_weight = cumulative[n_envs:] - cumulative[first]
+            if mean_actions:  # the pair's action is the mean: only the steps before t move its distribution
+                log_weight = log_weight - log_ratio.flatten()
+            if index is not None:
+                log_weight = log_weight[index]
+            # self-normalised weights: a common factor cancels, and subtracting the max keeps exp finite
+            weights = th.exp(log_weight - log_weight.max())
+            if not bool(th.isfinite(weights).all()):
+                return float("inf")
+            if not mean_actions:
+                return reweighted(weights) - mmd2_k
+            with th.no_grad():
+                points = self._features(pair_obs, self.policy.get_distribution(pair_obs).mode())
+            candidate = ReweightedMMD2((points - standard_mean) / standard_std, demo_sub, self.kernel_bandwidth_,
+                                       unbiased=self.mmd_estimator == "unbiased")  # fmt: skip
+            return candidate(weights) - mmd2_k
+
+        return change
 
     # ------------------------------------------------------------------ the update
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:

@@ -22,7 +22,7 @@ from torch import Tensor
 
 BandwidthType = float | Sequence[float] | Tensor
 
-__all__ = ["BandwidthType", "mean_kernel", "median_bandwidth", "mmd2", "witness"]
+__all__ = ["BandwidthType", "ReweightedMMD2", "mean_kernel", "median_bandwidth", "mmd2", "witness"]
 
 
 def _as_bandwidths(bandwidth: BandwidthType) -> tuple[float, ...]:
@@ -129,6 +129,17 @@ class _GaussianBlocks:
         tmp = self._view(1, *exponents.shape)
         for scale in self.scales:
             total += torch.mul(exponents, scale, out=tmp).exp_().sum(1)
+        return total
+
+    def matvec(self, rows: slice, cols: slice, vector: Tensor) -> Tensor:
+        """Float64 product of the block sum_s k_s(a_i, b_j) with ``vector[cols]`` (float64)."""
+        exponents = self._exponents(rows, cols, zero_diagonal=False)
+        if len(self.sigmas) == 1:
+            return exponents.exp_().to(torch.float64) @ vector[cols]
+        total = torch.zeros(exponents.shape[0], dtype=torch.float64, device=exponents.device)
+        tmp = self._view(1, *exponents.shape)
+        for scale in self.scales:
+            total += torch.mul(exponents, scale, out=tmp).exp_().to(torch.float64) @ vector[cols]
         return total
 
     def gradient_weights(self, rows: slice, cols: slice) -> Tensor:
@@ -406,3 +417,61 @@ def witness(
     mean_x = _KernelRowSums.apply(points, x, sigmas, chunk_size) / x.shape[0]
     mean_y = _KernelRowSums.apply(points, y, sigmas, chunk_size) / y.shape[0]
     return (mean_x - mean_y).to(out_dtype)
+
+
+class ReweightedMMD2:
+    """
+    Squared MMD of a reweighted sample ``x`` against ``y``: the agent's batch as another policy would have drawn it.
+
+    With weights w_i >= 0 (e.g. the likelihood ratios pi'(a_i | s_i) / pi(a_i | s_i) of the batch's pairs), the
+    agent's distribution is sum_i w_i delta_{x_i} / sum_i w_i, and
+
+        MMD^2_w = sum_{i != l} w_i w_l k(x_i, x_l) / (W^2 - sum_i w_i^2) + mean_{j != l} k(y_j, y_l)
+                  - 2 sum_{i, j} w_i k(x_i, y_j) / (W m),      W = sum_i w_i,
+
+    (diagonals included, and W^2 in the first denominator, for the biased estimator). At w = 1 it is :func:`mmd2`.
+    The terms that do not depend on w are computed once; each call costs one pass over the n x n kernel blocks.
+
+    :param x: the agent's sample, shape (n, d), n >= 2
+    :param y: the demonstrations, shape (m, d), m >= 2
+    :param bandwidth: kernel width sigma, or a sequence of widths (sum of Gaussian kernels)
+    :param unbiased: the unbiased (U-statistic) form, as :func:`mmd2`
+    :param chunk_size: kernel blocks have at most ``chunk_size x chunk_size`` entries
+    """
+
+    def __init__(self, x: Tensor, y: Tensor, bandwidth: BandwidthType, unbiased: bool = True, chunk_size: int = 4096) -> None:
+        x, y = _check_pair(x.detach(), y.detach())
+        self.sigmas = _as_bandwidths(bandwidth)
+        self.chunk_size = _check_chunk_size(chunk_size)
+        self.unbiased = unbiased
+        self.n, m = x.shape[0], y.shape[0]
+        if self.n < 2 or m < 2:
+            raise ValueError(f"MMD^2 needs at least 2 samples in each set, got n={self.n} and m={m}")
+        self._blocks = _GaussianBlocks(x, x, self.sigmas, self.chunk_size)
+        k_yy = _kernel_block_sum(y, y, self.sigmas, self.chunk_size)
+        n_kernels = len(self.sigmas)
+        self._term_yy = float((k_yy - m * n_kernels) / (m * (m - 1)) if unbiased else k_yy / m**2)
+        # row sums of k(x_i, y_j) over j, divided by m: the demo half of the witness at each x_i
+        self._cross = _KernelRowSums.apply(x, y, self.sigmas, self.chunk_size) / m
+
+    def __call__(self, weights: Tensor) -> float:
+        """MMD^2 of ``x`` weighted by ``weights`` (shape (n,), non-negative, not all zero) against ``y``."""
+        w = weights.detach().reshape(-1).to(torch.float64)
+        if w.shape[0] != self.n:
+            raise ValueError(f"weights has {w.shape[0]} entries, the sample {self.n}")
+        if not bool(torch.all(w >= 0)) or not float(w.sum()) > 0:
+            raise ValueError("weights must be non-negative and not all zero")
+        total = float(w.sum())
+        kw = torch.zeros_like(w)
+        for i in range(0, self.n, self.chunk_size):
+            rows = slice(i, i + self.chunk_size)
+            for j in range(0, self.n, self.chunk_size):
+                kw[rows] += self._blocks.matvec(rows, slice(j, j + self.chunk_size), w)
+        quadratic = float(w @ kw)
+        if self.unbiased:
+            square = float(w @ w)
+            # k(u, u) = 1 per bandwidth on the diagonal
+            term_xx = (quadratic - square * len(self.sigmas)) / (total**2 - square)
+        else:
+            term_xx = quadratic / total**2
+        return term_xx + self._term_yy - 2.0 * float(w @ self._cross) / total

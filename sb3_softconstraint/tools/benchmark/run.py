@@ -302,7 +302,10 @@ def _execute_claimed(spec: RunSpec, folder: Path, eval_freq: int, eval_episodes:
     try:
         start = time.perf_counter()
         with open(folder / "train.log", "w") as log:
-            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
+            # SB3_LOGDIR: SB3 logger's folder, where the ProgressCSV callback writes progress.csv
+            result = subprocess.run(
+                command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "SB3_LOGDIR": str(folder)}
+            )
         wall = time.perf_counter() - start
         if result.returncode != 0:
             raise RuntimeError(f"{spec.run_id} failed (exit {result.returncode}); see {folder / 'train.log'}")
