@@ -218,6 +218,8 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             device=device,
             _init_setup_model=_init_setup_model,
         )
+        if self.demos is not None:  # "demos" needs shipped demonstrations: say so now, not after the first update
+            release_threshold(release_return, self._resolve_demos())
 
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
         if self.current_tolerance_ is None:

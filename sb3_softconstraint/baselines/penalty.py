@@ -140,6 +140,8 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
             device=device,
             _init_setup_model=_init_setup_model,
         )
+        if self.demos is not None:  # "demos" needs shipped demonstrations: say so now, not after the first update
+            release_threshold(release_return, self._resolve_demos())
 
     def penalty_at(self, n_updates: int) -> float:
         """lambda after ``n_updates`` updates (derived from the saved update count, so loading keeps it)."""

@@ -170,6 +170,15 @@ class StepProposal:
     check: Callable[[], float] | None = None
 
 
+def window_starts(episode_starts: np.ndarray, window: int) -> np.ndarray:
+    """For each (step t, env) of a rollout of shape (n_steps, n_envs), the first step of its window: the later of
+    its episode's first step in the rollout (0 for an episode begun before it) and t - window + 1."""
+    n_steps = episode_starts.shape[0]
+    steps = np.arange(n_steps)[:, None]
+    starts = np.where(np.asarray(episode_starts, dtype=bool), steps, 0)
+    return np.maximum(np.maximum.accumulate(starts, axis=0), steps - window + 1)
+
+
 def mean_sparse_return(episodes: Any) -> float | None:
     """The mean sparse return (``"sparse_r"``, written by :class:`~sb3_softconstraint.envs.SparseReward`) of the
     episodes in SB3's ``ep_info_buffer``; None when none of them has one."""
@@ -858,11 +867,8 @@ class DemoGuidedTRPO(TRPO):
         if isinstance(self.action_space, spaces.Discrete):
             actions = actions.long().flatten()
         window = max(1, round(1.0 / (1.0 - self.cost_gamma))) if self.cost_gamma < 1 else n_steps
-        # For each step, the first step of its window: the later of its episode's first step and t - window + 1.
-        steps = np.arange(n_steps)[:, None]
-        starts = np.where(np.asarray(episode_starts, dtype=bool), steps, 0)
-        first = np.maximum(np.maximum.accumulate(starts, axis=0), steps - window + 1)
-        first = th.as_tensor(first * n_envs + np.arange(n_envs), device=self.device).flatten()
+        first = th.as_tensor(window_starts(episode_starts, window) * n_envs + np.arange(n_envs), device=self.device)
+        first = first.flatten()
         reweighted = ReweightedMMD2(agent_sub, demo_sub, self.kernel_bandwidth_, unbiased=self.mmd_estimator == "unbiased")
 
         def log_prob() -> th.Tensor:

@@ -1,0 +1,222 @@
+"""The soft constraint's departures from the paper: how the tolerance lets go, the checked line search, mean-action
+features; and the release of Penalty + Ann. Each is off by default (tests/test_seeding.py pins the default)."""
+
+import json
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+import torch as th
+from helpers import TINY, TRPO_COMPARISON, collect_one_batch, csv_logged, read_progress
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+
+from sb3_softconstraint import AnnealedMMDPenaltyTRPO, Demonstrations, SoftConstraintTRPO
+from sb3_softconstraint.common.guided import release_threshold
+from sb3_softconstraint.common.mmd import ReweightedMMD2
+from sb3_softconstraint.shipped import shipped_demos
+from sb3_softconstraint.zoo.callbacks import ProgressCSV
+
+
+def _gaussian(x: np.ndarray, y: np.ndarray, sigmas: list[float]) -> np.ndarray:
+    squared = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
+    return sum(np.exp(-squared / (2 * sigma**2)) for sigma in sigmas)
+
+
+def _weighted_mmd2(x: np.ndarray, y: np.ndarray, w: np.ndarray, sigmas: list[float], unbiased: bool) -> float:
+    """MMD^2 of the w-weighted x against y, by explicit sums over the kernel matrices."""
+    kxx, kyy, kxy = _gaussian(x, x, sigmas), _gaussian(y, y, sigmas), _gaussian(x, y, sigmas)
+    m = len(y)
+    if unbiased:
+        off = ~np.eye(len(x), dtype=bool)
+        pair_w = np.outer(w, w)
+        term_xx = (pair_w * kxx)[off].sum() / pair_w[off].sum()
+        term_yy = kyy[~np.eye(m, dtype=bool)].sum() / (m * (m - 1))
+    else:
+        term_xx = w @ kxx @ w / w.sum() ** 2
+        term_yy = kyy.sum() / m**2
+    return float(term_xx + term_yy - 2 * (w @ kxy).sum() / (w.sum() * m))
+
+
+@pytest.mark.parametrize("unbiased", [True, False])
+@pytest.mark.parametrize("sigmas", [[1.3], [0.7, 2.0]])
+def test_reweighted_mmd2_matches_explicit_sums_and_is_mmd2_at_uniform_weights(unbiased, sigmas):
+    from sb3_softconstraint.common.mmd import mmd2
+
+    rng = np.random.default_rng(0)
+    x, y, w = rng.normal(size=(30, 3)), rng.normal(0.5, 1.0, size=(20, 3)), rng.uniform(0.1, 3.0, size=30)
+    reweighted = ReweightedMMD2(th.tensor(x), th.tensor(y), sigmas, unbiased=unbiased, chunk_size=7)
+    assert reweighted(th.tensor(w)) == pytest.approx(_weighted_mmd2(x, y, w, sigmas, unbiased), rel=1e-9)
+    assert reweighted(th.ones(30)) == pytest.approx(float(mmd2(th.tensor(x), th.tensor(y), sigmas, unbiased)), rel=1e-9)
+    # self-normalised: a common factor of the weights changes nothing
+    assert reweighted(th.tensor(5 * w)) == pytest.approx(reweighted(th.tensor(w)), rel=1e-12)
+    with pytest.raises(ValueError, match="non-negative"):
+        reweighted(th.tensor(-w))
+
+
+def test_growth_per_step_compounds_over_the_steps_of_each_update(pendulum_demos, tmp_path):
+    d0, eps, k = 0.5, 1e-3, 3
+    model = SoftConstraintTRPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), demos=pendulum_demos,
+                               tolerance=d0, tolerance_growth=eps, tolerance_scale="absolute",
+                               tolerance_growth_unit="step", seed=0, **TINY)  # fmt: skip
+    csv_logged(model, tmp_path)
+    model.learn(2 * 128 * (k + 1))
+    logged = [float(row["train/tolerance"]) for row in read_progress(tmp_path)]
+    # 2 envs x 128 steps per update
+    np.testing.assert_allclose(logged, [d0 * (1 + eps) ** (256 * i) for i in range(k)], rtol=1e-9)
+
+
+def _episodes(*sparse_returns: float) -> deque:
+    return deque({"r": 0.0, "l": 10, "t": 0.0, "sparse_r": value} for value in sparse_returns)
+
+
+def test_the_tolerance_doubles_each_update_once_the_sparse_return_passes_release_return(pendulum_demos, tmp_path):
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=0.1, tolerance_scale="absolute",
+                               tolerance_growth=0.01, release_return=5.0, **TINY)  # fmt: skip
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.current_tolerance_ = 0.1
+    model.ep_info_buffer = deque()  # no episode yet
+    model._after_update()
+    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01, rel=1e-12)
+    model.ep_info_buffer = _episodes(4.0, 5.5)  # mean 4.75 < 5
+    model._after_update()
+    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**2, rel=1e-12)
+    assert model.logger.name_to_value["train/released"] == 0.0
+    model.ep_info_buffer = _episodes(4.0, 6.0)  # mean 5 reaches it
+    model._after_update()
+    model._after_update()
+    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**4 * 4, rel=1e-12)
+    assert model.logger.name_to_value["train/released"] == 1.0
+
+
+def test_release_return_demos_reads_the_shipped_manifest_and_refuses_other_demos(pendulum_demos):
+    manifest = json.loads((shipped_demos("Hopper-v5").parent / "manifest.json").read_text())
+    hopper = Demonstrations.load("Hopper-v5")
+    assert release_threshold("demos", hopper) == np.mean(manifest["imperfect"]["sparse_returns"])
+    assert release_threshold(3, hopper) == 3.0 and release_threshold(None, hopper) is None
+    with pytest.raises(ValueError, match="not shipped ones: give their sparse episode return as a number"):
+        release_threshold("demos", pendulum_demos)
+    for bad in ("expert", True, float("nan"), [1.0]):
+        with pytest.raises(ValueError, match="release_return must be"):
+            SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, release_return=bad, **TINY)
+    with pytest.raises(ValueError, match="tolerance_growth_unit must be one of"):
+        SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance_growth_unit="episode", **TINY)
+    with pytest.raises(ValueError, match="agent_actions must be one of"):
+        SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, agent_actions="noisy", **TINY)
+
+
+def test_penalty_release_halves_lambda_each_update_once_passed(pendulum_demos, tmp_path):
+    model = AnnealedMMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_decay=0.9, release_return=2.0,
+                                   **TINY)  # fmt: skip
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.ep_info_buffer = _episodes(1.0)
+    model._after_update()
+    assert model.penalty_at(3) == pytest.approx(0.9**3, rel=1e-12)
+    model.ep_info_buffer = _episodes(1.0, 3.0)
+    model._after_update()
+    model._after_update()
+    assert model.penalty_at(3) == pytest.approx(0.9**3 / 4, rel=1e-12)
+
+
+def _checked_model(pendulum_demos, **kwargs) -> SoftConstraintTRPO:
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=3)
+    settings = {**TRPO_COMPARISON, "n_steps": 64}
+    model = SoftConstraintTRPO("MlpPolicy", env, demos=pendulum_demos, cost_gamma=0.9, seed=3, **settings, **kwargs)
+    collect_one_batch(model)
+    model._compute_guidance()
+    return model
+
+
+def _perturb_actor(model, scale: float = 0.05) -> None:
+    generator = th.Generator().manual_seed(1)
+    with th.no_grad():
+        for name, param in model.policy.named_parameters():
+            if "value" not in name:
+                param.add_(scale * th.randn(param.shape, generator=generator))
+
+
+def test_reweighted_change_is_the_windowed_ratio_weighted_mmd2_by_explicit_loops(pendulum_demos):
+    """Each pair weighted by the product of its episode's ratios over its last 1 / (1 - cost_gamma) = 10 steps."""
+    model = _checked_model(pendulum_demos)
+    buffer = model.rollout_buffer
+    obs, actions, starts = buffer.observations.copy(), buffer.actions.copy(), buffer.episode_starts.copy()
+    agent_x, demo_x = (sample.double().numpy() for sample in model._guidance_sample[:2])
+    change = model._reweighted_mmd2_change()
+    assert change() == pytest.approx(0.0, abs=1e-12)
+
+    def log_prob() -> np.ndarray:
+        with th.no_grad():
+            flat = th.as_tensor(obs.reshape(-1, obs.shape[-1]))
+            return model.policy.get_distribution(flat).log_prob(th.as_tensor(actions.reshape(-1, 1))).double().numpy()
+
+    before = log_prob().reshape(64, 2)
+    _perturb_actor(model)
+    log_ratio = log_prob().reshape(64, 2) - before
+    weights = np.zeros((64, 2))
+    for env in range(2):
+        for t in range(64):
+            total, step = 0.0, t
+            while step >= 0 and step > t - 10:
+                total += log_ratio[step, env]
+                if starts[step, env]:
+                    break
+                step -= 1
+            weights[t, env] = math.exp(total)
+    sigmas = list(model.kernel_bandwidth_)
+    expected = _weighted_mmd2(agent_x, demo_x, weights.reshape(-1), sigmas, True) - _weighted_mmd2(
+        agent_x, demo_x, np.ones(128), sigmas, True
+    )
+    assert abs(expected) > 1e-6
+    assert change() == pytest.approx(expected, rel=1e-6)
+
+
+def test_checked_line_search_reads_the_check_and_logs_both_predictions(pendulum_demos):
+    from test_softcon import _pinned_violation, _synthetic_problem
+
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, target_kl=0.01, **TINY)
+    model.set_logger(configure(None, []))
+    problem, theta, theta_k = _synthetic_problem(1.0, 0.9, 1.0)
+    c = 0.5 * math.sqrt(2 * model.target_kl)
+    proposal = model._choose_step(problem, _pinned_violation(model, c))
+    proposal.check = lambda: 0.5  # the reweighted batch says MMD^2 rises at every point: rejected
+    accepted, shrinks, _ = model._line_search(problem, proposal)
+    assert not accepted and shrinks == model.line_search_max_iter and th.equal(theta.detach(), theta_k)
+    proposal.check = lambda: -c  # says it falls enough: accepted, both predictions logged
+    accepted, _, _ = model._line_search(problem, proposal)
+    assert accepted
+    assert model.logger.name_to_value["train/reweighted_mmd2_change"] == -c
+    assert model.logger.name_to_value["train/predicted_mmd2_change"] == pytest.approx(-c, rel=1e-9)
+
+
+def test_mean_action_features_measure_the_policy_mean_and_a_checked_run_trains(pendulum_demos, tmp_path):
+    model = _checked_model(pendulum_demos, agent_actions="mean")
+    obs = model.rollout_buffer.observations.reshape(-1, 3)
+    with th.no_grad():
+        mean_actions = model.policy.get_distribution(th.as_tensor(obs)).mode().numpy()
+    demo_x = np.concatenate([pendulum_demos.obs, pendulum_demos.acts], axis=1).astype(np.float64)
+    agent_x = np.concatenate([obs, np.clip(mean_actions, -2.0, 2.0)], axis=1).astype(np.float64)
+    center, scale = demo_x.mean(0), demo_x.std(0, ddof=1)
+    scale = np.maximum(scale, max(np.median(scale) * 0.1, 1e-6))
+    expected = _weighted_mmd2((agent_x - center) / scale, (demo_x - center) / scale, np.ones(128),
+                              list(model.kernel_bandwidth_), True)  # fmt: skip
+    assert model.logger.name_to_value["train/mmd2"] == pytest.approx(expected, rel=1e-5)
+
+    trained = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, agent_actions="mean",
+                                 checked_constraint=True, seed=0, **TINY)  # fmt: skip
+    csv_logged(trained, tmp_path)
+    trained.learn(128 * 4)
+    rows = read_progress(tmp_path)
+    assert len(rows) == 3 and all(math.isfinite(float(row["train/mmd2"])) for row in rows)
+    searched = [row for row in rows if row.get("train/is_line_search_success") == "1.0"]
+    assert searched and all(row["train/reweighted_mmd2_change"] for row in searched)
+
+
+def test_progress_csv_goes_into_sb3_logdir(pendulum_demos, tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "logdir"))
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    model.learn(128 * 3, callback=ProgressCSV())
+    rows = read_progress(tmp_path / "logdir")
+    assert len(rows) == 2 and {"train/tolerance", "rollout/ep_rew_mean"} <= set(rows[0])
+    model.learn(128, callback=ProgressCSV(folder=str(tmp_path / "given")), reset_num_timesteps=False)
+    assert (tmp_path / "given" / "progress.csv").is_file()
