@@ -220,3 +220,52 @@ def test_progress_csv_goes_into_sb3_logdir(pendulum_demos, tmp_path, monkeypatch
     assert len(rows) == 2 and {"train/tolerance", "rollout/ep_rew_mean"} <= set(rows[0])
     model.learn(128, callback=ProgressCSV(folder=str(tmp_path / "given")), reset_num_timesteps=False)
     assert (tmp_path / "given" / "progress.csv").is_file()
+
+
+def _write_run(out, run_id: str, algo: str, env: str, seed: int, rows: list[dict]) -> None:
+    import csv
+
+    folder = out / "runs" / run_id
+    folder.mkdir(parents=True)
+    record = {"run_id": run_id, "algo": algo, "env": env, "variant": "default", "seed": seed}
+    (folder / "final_eval.json").write_text(json.dumps(record))
+    keys = sorted({key for row in rows for key in row})
+    with open(folder / "progress.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, keys)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_prediction_pairs_each_estimate_with_the_next_batchs_change(tmp_path, capsys):
+    from sb3_softconstraint.tools.benchmark import main as benchmark_main
+
+    rng = np.random.default_rng(0)
+    expected_pairs = []
+    for seed in (0, 1):
+        mmd2 = rng.uniform(0.1, 0.3, size=12)
+        predicted = rng.normal(0.0, 0.02, size=12)
+        rows = []
+        for k in range(12):
+            row = {"train/mmd2": mmd2[k], "time/total_timesteps": 2048 * (k + 1)}
+            if k == 4:  # the line search kept theta_k: nothing predicted, the change is noise
+                row["train/is_line_search_success"] = 0.0
+            else:
+                row.update({"train/is_line_search_success": 1.0, "train/predicted_mmd2_change": predicted[k]})
+                if k < 11:
+                    expected_pairs.append((predicted[k], mmd2[k + 1] - mmd2[k]))
+            rows.append(row)
+            rows.append({"eval/mean_reward": 1.0, "time/total_timesteps": 2048 * (k + 1)})  # an evaluation's dump
+        _write_run(tmp_path, f"softcon__Hopper-v5__default__s{seed}__1", "softcon", "Hopper-v5", seed, rows)
+    _write_run(tmp_path, "pofd__Hopper-v5__default__s0__1", "pofd", "Hopper-v5", 0, [{"train/discriminator_accuracy": 0.5}])
+    benchmark_main(["prediction", "--out", str(tmp_path)])
+    (row,) = json.loads((tmp_path / "prediction.json").read_text())
+    x, y = np.array(expected_pairs).T
+    slope, intercept = np.polyfit(x, y, 1)
+    b = row["predicted"]
+    assert (row["algo"], row["seeds"], b["updates"]) == ("softcon", [0, 1], 20)
+    assert b["slope"] == pytest.approx(slope, rel=1e-9) and b["intercept"] == pytest.approx(intercept, rel=1e-9)
+    assert b["sign_agreement"] == sum((p > 0) == (r > 0) for p, r in expected_pairs) / 20
+    assert b["overestimate"] == pytest.approx(x.mean() / y.mean(), rel=1e-9)
+    assert b["slope_95"][0] <= b["slope"] <= b["slope_95"][1]
+    assert row["no_step"]["updates"] == 2 and row["reweighted"] == {"updates": 0}
+    assert "| softcon | Hopper-v5 | default | 2 | 20 |" in (tmp_path / "prediction.md").read_text()

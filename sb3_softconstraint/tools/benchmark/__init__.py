@@ -31,7 +31,7 @@ in :mod:`~sb3_softconstraint.tools.benchmark.ablations`, beside the paper's Fig.
 import argparse
 
 from sb3_softconstraint.paper import TABLE1_ALGOS
-from sb3_softconstraint.tools.benchmark import components, grid, report, run, status, worker
+from sb3_softconstraint.tools.benchmark import components, grid, prediction, report, run, status, worker
 from sb3_softconstraint.zoo.registration import ALGORITHMS
 
 
@@ -118,9 +118,16 @@ def main(argv: list[str] | None = None) -> None:
     components_parser.add_argument("--out", default="results/benchmark", help="the grid's folder")
     components_parser.add_argument("--envs", nargs="+", default=None, help="only these tasks (default: every task)")
     components_parser.add_argument("--episodes", type=int, default=10, help="deterministic episodes per run")
+    prediction_parser = commands.add_parser(
+        "prediction", help="how well b.x predicts the next batch's MMD^2, per method and task (writes prediction.md)"
+    )
+    prediction_parser.add_argument("--out", default="results/benchmark", help="the grid's folder")
+    prediction_parser.add_argument("--algos", nargs="+", default=None, help="only these methods (default: every MMD method)")
+    prediction_parser.add_argument("--into", default=None, metavar="FOLDER", help="write the tables here (default: --out)")
     args = parser.parse_args(argv)
     commands_run = {"run": run.run, "worker": worker.worker, "status": status.status, "report": report.report,
-                    "compare": report.compare, "tables": report.tables, "components": components.components}  # fmt: skip
+                    "compare": report.compare, "tables": report.tables, "components": components.components,
+                    "prediction": prediction.prediction}  # fmt: skip
     commands_run[args.command](args)
 
 
