@@ -269,3 +269,23 @@ def test_prediction_pairs_each_estimate_with_the_next_batchs_change(tmp_path, ca
     assert b["slope_95"][0] <= b["slope"] <= b["slope_95"][1]
     assert row["no_step"]["updates"] == 2 and row["reweighted"] == {"updates": 0}
     assert "| softcon | Hopper-v5 | default | 2 | 20 |" in (tmp_path / "prediction.md").read_text()
+
+
+def test_varying_features_leave_out_what_the_demos_hold_constant(pendulum_demos):
+    """Demos whose action is constant: the MMD^2 is the one of the observations alone (explicit sums)."""
+    constant = Demonstrations(obs=pendulum_demos.obs, acts=np.full_like(pendulum_demos.acts, 2.0),
+                              episode_starts=pendulum_demos.episode_starts)  # fmt: skip
+    model = _checked_model(constant, demo_features="varying")
+    obs = model.rollout_buffer.observations.reshape(-1, 3).astype(np.float64)
+    demo_obs = constant.obs.astype(np.float64)
+    center, scale = demo_obs.mean(0), demo_obs.std(0, ddof=1)
+    expected = _weighted_mmd2((obs - center) / scale, (demo_obs - center) / scale, np.ones(128),
+                              list(model.kernel_bandwidth_), True)  # fmt: skip
+    assert model.logger.name_to_value["train/mmd2"] == pytest.approx(expected, rel=1e-5)
+
+    ant = Demonstrations.load("Ant-v5")
+    features = np.concatenate([ant.obs, ant.acts], axis=1)
+    ant_model = SoftConstraintTRPO("MlpPolicy", "Ant-v5", demos="Ant-v5", demo_features="varying", **TINY)
+    assert len(ant_model._varying_dims()) == int((features.std(0) > 0).sum()) == 59
+    with pytest.raises(ValueError, match="demo_features must be None, 'varying' or a callable"):
+        SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, demo_features="constant", **TINY)

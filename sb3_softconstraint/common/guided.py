@@ -41,8 +41,11 @@ from sb3_softconstraint.common.rollouts import has_lean_forward, rollout_forward
 from sb3_softconstraint.common.trust_region import ROUNDOFF_RTOL, line_search_accepts
 
 DemoSource = Demonstrations | str | Any
-#: a feature map (obs, acts) -> features of shape (n, d), applied to the agent's and the demos' pairs alike
-DemoFeatures = Callable[[th.Tensor, th.Tensor], th.Tensor]
+#: a feature map (obs, acts) -> features of shape (n, d), applied to the agent's and the demos' pairs alike, or
+#: VARYING_FEATURES
+DemoFeatures = Callable[[th.Tensor, th.Tensor], th.Tensor] | str
+#: ``demo_features`` that keeps of x = [s, a] the dimensions the demonstrations vary (not constant in them)
+VARYING_FEATURES = "varying"
 
 
 def _check_cap(name: str, value: Any) -> None:
@@ -312,8 +315,11 @@ class DemoGuidedTRPO(TRPO):
             raise ValueError(f"cost_learning_rate must be None (use learning_rate) or > 0, got {cost_learning_rate!r}")
         if isinstance(fvp_sub_sampling, bool) or not isinstance(fvp_sub_sampling, int | np.integer) or fvp_sub_sampling < 1:
             raise ValueError(f"fvp_sub_sampling must be an integer >= 1 (1: every pair), got {fvp_sub_sampling!r}")
-        if demo_features is not None and not callable(demo_features):
-            raise ValueError(f"demo_features must be a callable (obs, acts) -> features, got {type(demo_features).__name__}")
+        if demo_features is not None and not callable(demo_features) and demo_features != VARYING_FEATURES:
+            raise ValueError(
+                f"demo_features must be None, {VARYING_FEATURES!r} or a callable (obs, acts) -> features, got "
+                f"{demo_features!r}"
+            )
         super().__init__(
             policy,
             env,
@@ -408,7 +414,7 @@ class DemoGuidedTRPO(TRPO):
                 "demonstrations, MMD features and the cost critic are flat. Flatten the observation "
                 "(gymnasium.wrappers.FlattenObservation) and record the demos on the flattened env"
             )
-        if self.demo_features is None and is_image_space(self.observation_space, check_channels=False):
+        if not callable(self.demo_features) and is_image_space(self.observation_space, check_channels=False):
             raise ValueError(
                 f"{name} got image observations {self.observation_space}: raw pixels are meaningless as MMD / "
                 "discriminator features. Pass demo_features=f, a callable (obs, acts) -> features of shape (n, d) "
@@ -435,6 +441,7 @@ class DemoGuidedTRPO(TRPO):
             "_torch_rng",
             "_guidance_sample",
             "_feature_standardiser",
+            "_varying_dims_",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -461,6 +468,7 @@ class DemoGuidedTRPO(TRPO):
                 )
             demos = Demonstrations.load(source, self.observation_space, self.action_space)
             self._demo_data = demos
+            self._varying_dims_ = None
             if demos.source is not None:
                 self.demos_reference = demos.source
         return self._demo_data
@@ -556,6 +564,8 @@ class DemoGuidedTRPO(TRPO):
     def _features(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """x = [s, a] before standardisation: flat (normalised) observation, action clipped or one-hot; or the
         user's ``demo_features(obs, acts)`` of the observations and the executed (clipped) actions."""
+        if self.demo_features == VARYING_FEATURES:
+            return self._flat_features(obs, actions)[:, self._varying_dims()]
         if self.demo_features is not None:
             acts = actions
             if isinstance(self.action_space, spaces.Box):
@@ -567,6 +577,10 @@ class DemoGuidedTRPO(TRPO):
                 shape = tuple(features.shape) if isinstance(features, th.Tensor) else type(features).__name__
                 raise ValueError(f"demo_features must return a tensor of shape ({len(obs)}, d), got {shape}")
             return features.float()
+        return self._flat_features(obs, actions)
+
+    def _flat_features(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """[flat s, clipped or one-hot a]."""
         obs_features = preprocess_obs(obs, self.observation_space, normalize_images=False).reshape(len(obs), -1).float()
         if isinstance(self.action_space, spaces.Box):
             # The buffer keeps the unclipped Gaussian samples; the env only ever saw them clipped.
@@ -578,6 +592,20 @@ class DemoGuidedTRPO(TRPO):
         else:
             raise NotImplementedError(f"{type(self).__name__} supports Box and Discrete actions, not {self.action_space}")
         return th.cat([obs_features, act_features], dim=1)
+
+    def _varying_dims(self) -> th.Tensor:
+        """The dimensions of [s, a] that are not constant over the demonstrations (a constant one would enter every
+        kernel with the z-score of the agent's departure from it over a floored std)."""
+        if getattr(self, "_varying_dims_", None) is None:
+            demos = self._resolve_demos()
+            flat = self._flat_features(
+                th.tensor(np.asarray(demos.obs), device=self.device), th.tensor(np.asarray(demos.acts), device=self.device)
+            )
+            varying = (flat != flat[:1]).any(dim=0)
+            if not bool(varying.any()):
+                raise ValueError("demo_features='varying': every feature is constant in the demonstrations")
+            self._varying_dims_ = th.nonzero(varying).flatten()
+        return self._varying_dims_
 
     def _demo_features(self, demos: Demonstrations) -> th.Tensor:
         """Demo features through the live VecNormalize statistics (read, never updated)."""
