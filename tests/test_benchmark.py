@@ -16,17 +16,14 @@ from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
 from sb3_softconstraint.paper import TABLE1_ALGOS
 from sb3_softconstraint.tools.benchmark import main as benchmark_main
 from sb3_softconstraint.tools.benchmark import report as reporting
+from sb3_softconstraint.tools.benchmark import execution
 from sb3_softconstraint.tools.benchmark import run as benchmark
+from sb3_softconstraint.tools.benchmark import worker as grid_worker
+from sb3_softconstraint.tools.benchmark.execution import RunInProgress, execute, final_evaluation
 from sb3_softconstraint.tools.benchmark.grid import Grid, local_storage
 from sb3_softconstraint.tools.benchmark.report import report
-from sb3_softconstraint.tools.benchmark.run import (
-    RunInProgress,
-    RunSpec,
-    build_specs,
-    execute,
-    final_evaluation,
-    zoo_run_folder,
-)
+from sb3_softconstraint.tools.benchmark.run import build_specs
+from sb3_softconstraint.tools.benchmark.spec import RunSpec, zoo_run_folder
 from sb3_softconstraint.tools.benchmark.status import format_summary, summary
 
 
@@ -78,7 +75,7 @@ def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, mon
     folder = tmp_path / "runs" / spec.run_id
     folder.mkdir(parents=True)
     (folder / "final_eval.json").write_text(json.dumps({"final_mean": 1.0}))
-    monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("a finished run was started again"))
+    monkeypatch.setattr(execution, "run_child", lambda *a, **k: pytest.fail("a finished run was started again"))
     assert execute(spec, tmp_path, 500, 1, 1) == {"final_mean": 1.0}
 
     interrupted = RunSpec("ppo", "InvertedDoublePendulum-v5", 0, 1000)
@@ -90,7 +87,7 @@ def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, mon
     class Done:
         returncode = 1
 
-    monkeypatch.setattr(benchmark.subprocess, "run", lambda command, **kwargs: calls.append(command) or Done())
+    monkeypatch.setattr(execution, "run_child", lambda command, **kwargs: calls.append(command) or Done())
     with pytest.raises(RuntimeError, match="failed"):
         execute(interrupted, tmp_path, 500, 1, 1)
     assert not stale.exists() and calls and "--algo" in calls[0] and "ppo" in calls[0]
@@ -99,7 +96,7 @@ def test_a_finished_run_is_skipped_and_an_interrupted_one_restarts(tmp_path, mon
 def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch):
     started = []
     finished = {"final_mean": 0.0, "final_std": 0.0}
-    monkeypatch.setattr(benchmark, "execute", lambda spec, *rest: started.append(spec.run_id) or finished)
+    monkeypatch.setattr(grid_worker, "execute", lambda spec, *rest: started.append(spec.run_id) or finished)
     full = ["run", "--seeds", "0", "1", "--out", str(tmp_path)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *full])
     benchmark.run(spec_args(tmp_path))
@@ -118,7 +115,7 @@ def test_a_subset_invocation_keeps_the_full_grid_on_record(tmp_path, monkeypatch
 
 def test_enqueueing_into_a_database_also_records_the_command_in_the_folder(tmp_path, monkeypatch):
     """The database is not committed with the results: the folder must say how its runs were queued."""
-    monkeypatch.setattr(benchmark, "execute", lambda *a: pytest.fail("--workers 0 only enqueues"))
+    monkeypatch.setattr(grid_worker, "execute", lambda *a: pytest.fail("--workers 0 only enqueues"))
     out, url = tmp_path / "grid", f"sqlite:///{tmp_path / 'queue.db'}"
     argv = ["run", "--seeds", "0", "--storage", url, "--workers", "0", "--out", str(out)]
     monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
@@ -140,8 +137,8 @@ def test_recorded_commands_paste_back_into_a_shell(tmp_path, monkeypatch):
     class Done:
         returncode = 0
 
-    monkeypatch.setattr(benchmark.subprocess, "run", lambda command, **k: calls.append(command) or Done())
-    monkeypatch.setattr(benchmark, "final_evaluation", lambda *a: {"mean": 0.0, "std": 0.0, "returns": [0.0]})
+    monkeypatch.setattr(execution, "run_child", lambda command, **k: calls.append(command) or Done())
+    monkeypatch.setattr(execution, "final_evaluation", lambda *a: {"mean": 0.0, "std": 0.0, "returns": [0.0]})
     argv = ["run", "--algos", "ppo", "--seeds", "0", "--params", "policy_kwargs:dict(net_arch=[64, 64])",
             "--variant", "small", "--out", str(tmp_path)]  # fmt: skip
     monkeypatch.setattr(sys, "argv", ["benchmark", *argv])
@@ -160,16 +157,21 @@ def test_max_runs_and_the_start_window_limit_only_runs_that_would_train(tmp_path
     clock = [0.0]
     trained: list[str] = []
 
+    busy = [specs[1]]
+
     def fake_execute(spec, *rest):
-        if spec == specs[1]:
-            raise RunInProgress("another invocation has it")  # its claim is given back
+        if spec in busy:  # another invocation has it: its claim is given back, its record read when it is done
+            busy.remove(spec)
+            (tmp_path / "runs" / spec.run_id).mkdir(parents=True)
+            (tmp_path / "runs" / spec.run_id / "final_eval.json").write_text("{}")
+            raise RunInProgress("another invocation has it")
         if not (tmp_path / "runs" / spec.run_id / "final_eval.json").exists():
             trained.append(spec.run_id)
             clock[0] += 30 * 60  # each run trains for half an hour
         return {"final_mean": 0.0, "final_std": 0.0}
 
-    monkeypatch.setattr(benchmark, "execute", fake_execute)
-    monkeypatch.setattr(benchmark.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(grid_worker, "execute", fake_execute)
+    monkeypatch.setattr(grid_worker.time, "monotonic", lambda: clock[0])
     monkeypatch.setattr(sys, "argv", ["benchmark", "run"])
     benchmark.run(spec_args(tmp_path, seeds=[0], max_runs=2, no_start_after=None))
     assert trained == [specs[2].run_id, specs[3].run_id]
@@ -227,7 +229,7 @@ def test_progress_skips_a_monitor_file_listed_but_gone(tmp_path):
     monitors.mkdir(parents=True)
     (monitors / "0.monitor.csv").symlink_to(tmp_path / "wiped.csv")  # listed by the glob, gone when read
     (monitors / "1.monitor.csv").write_text('#{"t_start": 0}\nr,l,t\n1.0,30,2.5\n2.0,20,4.0\n')
-    assert benchmark.training_progress(folder, spec) == (50, 4.0)
+    assert execution.training_progress(folder, spec) == (50, 4.0)
 
 
 def test_the_heartbeat_goes_on_while_the_progress_cannot_be_read(tmp_path, monkeypatch):
@@ -243,42 +245,38 @@ def test_the_heartbeat_goes_on_while_the_progress_cannot_be_read(tmp_path, monke
     def unreadable(folder, spec):
         raise FileNotFoundError("0.monitor.csv")
 
-    monkeypatch.setattr(benchmark, "training_progress", unreadable)
+    monkeypatch.setattr(worker, "training_progress", unreadable)
     with worker._RunWatch(grid, trial, tmp_path / "run", position=0):
         time.sleep(3.5)
     assert len(beats) >= 3
 
 
-def test_a_run_owned_by_a_live_process_is_left_alone(tmp_path, monkeypatch):
+def test_a_folder_is_live_by_its_lock_not_by_the_pid_it_names(tmp_path, monkeypatch):
+    """running.json naming a live process without the run's lock is an interrupted run whose pid was reused."""
+    pytest.importorskip("fcntl")
     spec = RunSpec("penalty", "Hopper-v5", 0, 1000)
     folder = tmp_path / "runs" / spec.run_id
     folder.mkdir(parents=True)
-    (folder / "progress.txt").write_text("written by the other invocation")
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    (folder / "progress.txt").write_text("left by a killed invocation")
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])  # the pid's new, unrelated owner
     try:
-        (folder / benchmark.OWNER_FILE).write_text(json.dumps({"pid": other.pid}))
-        monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("started a run someone else owns"))
-        with pytest.raises(benchmark.RunInProgress, match=f"process {other.pid}"):
+        (folder / execution.OWNER_FILE).write_text(json.dumps({"pid": other.pid}))
+        owners = []
+
+        class Failed:
+            returncode = 1
+
+        def fake_run(command, **kwargs):
+            owners.append(json.loads((folder / execution.OWNER_FILE).read_text())["pid"])
+            return Failed()
+
+        monkeypatch.setattr(execution, "run_child", fake_run)
+        with pytest.raises(RuntimeError, match="failed"):
             execute(spec, tmp_path, 500, 1, 1)
-        assert (folder / "progress.txt").exists()
+        assert not (folder / "progress.txt").exists() and owners == [os.getpid()]
     finally:
         other.kill()
         other.wait()
-
-    # the owner died (a killed invocation): the folder is an interrupted run, wiped and rerun under our pid
-    owners = []
-
-    class Failed:
-        returncode = 1
-
-    def fake_run(command, **kwargs):
-        owners.append(json.loads((folder / benchmark.OWNER_FILE).read_text())["pid"])
-        return Failed()
-
-    monkeypatch.setattr(benchmark.subprocess, "run", fake_run)
-    with pytest.raises(RuntimeError, match="failed"):
-        execute(spec, tmp_path, 500, 1, 1)
-    assert not (folder / "progress.txt").exists() and owners == [os.getpid()]
 
 
 def test_a_finished_run_records_what_it_ran_under(tmp_path, monkeypatch):
@@ -287,9 +285,9 @@ def test_a_finished_run_records_what_it_ran_under(tmp_path, monkeypatch):
     class Done:
         returncode = 0
 
-    monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: Done())
+    monkeypatch.setattr(execution, "run_child", lambda *a, **k: Done())
     evaluation = {"mean": 3.0, "std": 1.0, "returns": [2.0, 4.0], "lengths": [5, 5]}
-    monkeypatch.setattr(benchmark, "final_evaluation", lambda *a: evaluation)
+    monkeypatch.setattr(execution, "final_evaluation", lambda *a: evaluation)
     spec = RunSpec("ppo", "Hopper-v5", 1, 1000)
     execute(spec, tmp_path, 500, 1, 2)
     record = json.loads((tmp_path / "runs" / spec.run_id / "final_eval.json").read_text())
@@ -311,8 +309,8 @@ def test_a_run_locked_by_another_process_is_left_alone_and_the_lock_goes_with_th
     )  # fmt: skip
     try:
         assert holder.stdout.readline().strip() == "held"
-        monkeypatch.setattr(benchmark.subprocess, "run", lambda *a, **k: pytest.fail("started a locked run"))
-        with pytest.raises(benchmark.RunInProgress, match="locked by another invocation"):
+        monkeypatch.setattr(execution, "run_child", lambda *a, **k: pytest.fail("started a locked run"))
+        with pytest.raises(execution.RunInProgress, match="locked by another invocation"):
             execute(spec, tmp_path, 500, 1, 1)
         assert not (tmp_path / "runs" / spec.run_id).exists()
     finally:
@@ -329,7 +327,7 @@ def test_a_run_locked_by_another_process_is_left_alone_and_the_lock_goes_with_th
         seen.append(lock.exists())
         return Failed()
 
-    monkeypatch.setattr(benchmark.subprocess, "run", fake_run)
+    monkeypatch.setattr(execution, "run_child", fake_run)
     with pytest.raises(RuntimeError, match="failed"):
         execute(spec, tmp_path, 500, 1, 1)
     assert seen == [True] and not lock.exists()

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from sb3_softconstraint.paper import METHOD_NAMES
+from sb3_softconstraint.tools.benchmark.execution import load_final_policy
 from sb3_softconstraint.tools.benchmark.report import load_records
-from sb3_softconstraint.tools.benchmark.run import RunSpec, load_final_policy, zoo_run_folder
+from sb3_softconstraint.tools.benchmark.spec import RunSpec, zoo_run_folder
 
 #: The prefix and the suffix that name a reward term in a MuJoCo v5 task's ``info``.
 TERM_PREFIX, TERM_SUFFIX = "reward_", "_penalty"

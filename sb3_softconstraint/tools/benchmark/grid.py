@@ -1,6 +1,6 @@
 """The grid as a work queue in an Optuna study: one WAITING trial per run, claimed by workers on any machine.
 
-A run is a trial whose user attributes hold its :class:`~sb3_softconstraint.tools.benchmark.run.RunSpec` (``run_id``,
+A run is a trial whose user attributes hold its :class:`~sb3_softconstraint.tools.benchmark.spec.RunSpec` (``run_id``,
 ``algo``, ``env``, ``seed``, ``budget``, ``variant``, ``params``) and the evaluation protocol; the worker that
 finishes it adds the final metrics and package versions (the keys of ``final_eval.json``), so the study alone
 rebuilds the report. Nothing is sampled: no sampler (``GridSampler`` least of all, optuna#5489 and #6073) ever
@@ -23,16 +23,21 @@ Without ``--storage`` the grid lives in ``<out>/grid.db`` (SQLite), so one machi
 
 from __future__ import annotations
 
+import contextlib
+import os
 import socket
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import optuna
+from optuna.storages._rdb import models
 from optuna.trial import FrozenTrial, TrialState
+from sqlalchemy import func, orm, select, update
 
-from sb3_softconstraint.tools.benchmark.run import RunSpec
+from sb3_softconstraint.tools.benchmark.spec import RunSpec
 
 #: ``--study`` when none is given
 DEFAULT_STUDY = "benchmark"
@@ -73,8 +78,6 @@ def queue_position(trial: FrozenTrial) -> tuple[int, int]:
 
 
 def worker_name() -> str:
-    import os
-
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
@@ -107,9 +110,12 @@ class Grid:
 
         with warnings.catch_warnings():  # heartbeats are "experimental" in every Optuna since 2.9
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            # SQLite: a writer waits up to 30 s for another's transaction (pysqlite's default is 5) before it fails
+            engine = {"connect_args": {"timeout": 30}} if url.startswith("sqlite") else None
             self.storage = optuna.storages.RDBStorage(
-                url, heartbeat_interval=heartbeat_interval, grace_period=grace_period, **retry_callback_kwargs(max_retry)
-            )
+                url, engine_kwargs=engine, heartbeat_interval=heartbeat_interval, grace_period=grace_period,
+                **retry_callback_kwargs(max_retry),
+            )  # fmt: skip
         self.url, self.study_name = url, study_name
         if create:
             self.study = optuna.create_study(study_name=study_name, storage=self.storage, direction="maximize",
@@ -171,31 +177,92 @@ class Grid:
         return queued
 
     # ------------------------------------------------------------------ workers
-    def retry_stale(self) -> None:
-        """Fail the RUNNING trials whose heartbeat stopped (their worker died) and queue them again."""
-        import warnings
+    def _session(self) -> orm.Session:
+        return orm.Session(self.storage.engine)
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            optuna.storages.fail_stale_trials(self.study)
+    def _take(self, trial_id: int, from_state: TrialState) -> bool:
+        """Move a trial from ``from_state`` to RUNNING with a fresh heartbeat in one transaction, if it is still in
+        ``from_state``: the row count of the conditional update decides between processes claiming at once (SQLite
+        serialises writers, PostgreSQL re-reads a row it waited for)."""
+        with self._session() as session, session.begin():
+            taken = session.execute(update(models.TrialModel)
+                                    .where(models.TrialModel.trial_id == trial_id, models.TrialModel.state == from_state)
+                                    .values(state=TrialState.RUNNING)).rowcount  # fmt: skip
+            if taken != 1:
+                return False
+            session.get(models.TrialModel, trial_id).datetime_start = datetime.now()
+            beat = session.query(models.TrialHeartbeatModel).filter_by(trial_id=trial_id).one_or_none()
+            if beat is None:
+                session.add(models.TrialHeartbeatModel(trial_id=trial_id))
+            else:
+                beat.heartbeat = func.current_timestamp()
+        return True
+
+    def _finish(self, trial_id: int, state: TrialState, value: float | None = None) -> bool:
+        """Move a RUNNING trial to the finished ``state`` (with its objective ``value``) if it is still RUNNING."""
+        with self._session() as session, session.begin():
+            finished = session.execute(update(models.TrialModel)
+                                       .where(models.TrialModel.trial_id == trial_id,
+                                              models.TrialModel.state == TrialState.RUNNING)
+                                       .values(state=state)).rowcount  # fmt: skip
+            if finished != 1:
+                return False
+            session.get(models.TrialModel, trial_id).datetime_complete = datetime.now()
+            if value is not None:
+                stored, kind = models.TrialValueModel.value_to_stored_repr(value)
+                session.add(models.TrialValueModel(trial_id=trial_id, objective=0, value=stored, value_type=kind))
+        return True
+
+    def hand_back(self, trial: FrozenTrial) -> bool:
+        """Put a RUNNING trial of this worker's back in the queue at its place (its worker was stopped): WAITING
+        again, without a start time or a heartbeat. False if it was no longer RUNNING."""
+        with self._session() as session, session.begin():
+            back = session.execute(update(models.TrialModel)
+                                   .where(models.TrialModel.trial_id == trial._trial_id,
+                                          models.TrialModel.state == TrialState.RUNNING)
+                                   .values(state=TrialState.WAITING)).rowcount  # fmt: skip
+            if back != 1:
+                return False
+            session.get(models.TrialModel, trial._trial_id).datetime_start = None
+            session.query(models.TrialHeartbeatModel).filter_by(trial_id=trial._trial_id).delete()
+            session.query(models.TrialUserAttributeModel).filter_by(trial_id=trial._trial_id, key="progress").delete()
+        return True
+
+    def _beat_heartbeatless(self) -> None:
+        """Give each RUNNING trial without a heartbeat one dated now (a worker that died between the two writes of an
+        older version's claim, or a trial marked RUNNING by hand): it goes stale after the grace period like any."""
+        with self._session() as session, session.begin():
+            silent = session.scalars(select(models.TrialModel.trial_id)
+                                     .where(models.TrialModel.study_id == self.study_id,
+                                            models.TrialModel.state == TrialState.RUNNING,
+                                            ~models.TrialModel.heartbeats.any())).all()  # fmt: skip
+            session.add_all(models.TrialHeartbeatModel(trial_id=trial_id) for trial_id in silent)
+
+    def retry_stale(self) -> None:
+        """Fail the RUNNING trials whose heartbeat stopped (their worker died) and queue them again, each once: of
+        workers finding one stale at the same moment, only the one whose conditional update fails it queues it."""
+        import copy
+
+        self._beat_heartbeatless()
+        callbacks = getattr(self.storage, "get_heartbeat_stale_trial_callback", None) or self.storage.get_failed_trial_callback
+        callback = callbacks()
+        for trial_id in self.storage._get_stale_trial_ids(self.study_id):
+            if self._finish(trial_id, TrialState.FAIL) and callback is not None:
+                callback(self.study, copy.deepcopy(self.storage.get_trial(trial_id)))
 
     def claim(self) -> FrozenTrial | None:
         """Move one WAITING run to RUNNING for this process (None when nothing waits), the first in the queue's order
         (:func:`queue_position`: a run queued again after its worker died keeps its place); duplicates are pruned."""
         waiting = self.storage.get_all_trials(self.study_id, deepcopy=False, states=(TrialState.WAITING,))
         for trial in sorted(waiting, key=queue_position):
-            try:
-                if not self.storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
-                    continue
-            except optuna.exceptions.UpdateFinishedTrialError:
-                continue
-            self.storage.record_heartbeat(trial._trial_id)  # from now on a dead worker shows as a stale trial
+            if not self._take(trial._trial_id, TrialState.WAITING):
+                continue  # another worker's
             if "run_id" not in trial.user_attrs:  # a trial someone else enqueued into this study: not a run
-                self.storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+                self._finish(trial._trial_id, TrialState.FAIL)
                 continue
             if self._duplicate(trial):
                 self.storage.set_trial_user_attr(trial._trial_id, "error", "duplicate: another trial has this run")
-                self.storage.set_trial_state_values(trial._trial_id, state=TrialState.PRUNED)
+                self._finish(trial._trial_id, TrialState.PRUNED)
                 continue
             self.storage.set_trial_user_attr(trial._trial_id, "worker", worker_name())
             return self.storage.get_trial(trial._trial_id)
@@ -217,21 +284,47 @@ class Grid:
         self.storage.record_heartbeat(trial._trial_id)
 
     def complete(self, trial: FrozenTrial, record: dict[str, Any]) -> bool:
-        """Store the run's record as attributes and finish the trial; False if the trial was taken from this worker
-        meanwhile (its heartbeat went stale and the run was queued again: that attempt's result counts instead)."""
-        try:
-            for key, value in record.items():
-                self.set(trial, key, value)
-            return self.storage.set_trial_state_values(trial._trial_id, TrialState.COMPLETE, [record["final_mean"]])
-        except optuna.exceptions.UpdateFinishedTrialError:
+        """Store a finished run's record as attributes and finish its trial, so the run is COMPLETE once.
+
+        The trial is this worker's while it is RUNNING. If it was taken meanwhile (its heartbeat went stale), the record
+        goes to the run's retry if that still waits, or back onto this trial if nothing else of the run is unfinished;
+        a retry another worker is running is left to it (it finds the record in the same folder, or trains again). If
+        another trial of the run is COMPLETE already, this one is pruned. Returns whether this call finished the run.
+        """
+        for _attempt in range(3):  # the trial can be taken between the reading and the writing: decide again
+            try:
+                return self._complete(trial, record)
+            except optuna.exceptions.UpdateFinishedTrialError:
+                continue
+        return False
+
+    def _complete(self, trial: FrozenTrial, record: dict[str, Any]) -> bool:
+        siblings = [other for other in self.trials() if other.user_attrs["run_id"] == trial.user_attrs["run_id"]
+                    and other.number != trial.number]  # fmt: skip
+        if any(other.state == TrialState.COMPLETE for other in siblings):
+            with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+                self.set(trial, "error", "duplicate: another trial has this run")
+            self._finish(trial._trial_id, TrialState.PRUNED)
             return False
+        target = self.storage.get_trial(trial._trial_id)
+        if target.state != TrialState.RUNNING:
+            waiting = sorted((other for other in siblings if other.state == TrialState.WAITING), key=queue_position)
+            if waiting and self._take(waiting[0]._trial_id, TrialState.WAITING):
+                target = waiting[0]
+            elif any(other.state in (TrialState.RUNNING, TrialState.WAITING) for other in siblings):
+                return False  # another worker has the run
+            elif not self._take(target._trial_id, target.state):  # nothing else will finish it: reopened for the record
+                return False
+        for key, value in record.items():
+            self.set(target, key, value)
+        self.set(target, "worker", worker_name())
+        return self._finish(target._trial_id, TrialState.COMPLETE, record["final_mean"])
 
     def fail(self, trial: FrozenTrial, error: str) -> None:
-        try:
+        """Record ``error`` and fail the trial, if it is still RUNNING (else its retry decides)."""
+        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
             self.set(trial, "error", error)
-            self.storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
-        except optuna.exceptions.UpdateFinishedTrialError:
-            pass
+        self._finish(trial._trial_id, TrialState.FAIL)
 
 
 def run_record(trial: FrozenTrial) -> dict[str, Any]:

@@ -16,8 +16,8 @@ from typing import Any
 
 from optuna.trial import TrialState
 
+from sb3_softconstraint.tools.benchmark.execution import training_progress
 from sb3_softconstraint.tools.benchmark.grid import LOCAL_DATABASE, Grid, RunState, run_spec, storage_url
-from sb3_softconstraint.tools.benchmark.run import training_progress
 
 
 def run_progress(state: RunState) -> tuple[int, float | None]:
