@@ -14,9 +14,9 @@ from helpers import pair_count
 
 from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
 from sb3_softconstraint.paper import TABLE1_ALGOS
+from sb3_softconstraint.tools.benchmark import execution
 from sb3_softconstraint.tools.benchmark import main as benchmark_main
 from sb3_softconstraint.tools.benchmark import report as reporting
-from sb3_softconstraint.tools.benchmark import execution
 from sb3_softconstraint.tools.benchmark import run as benchmark
 from sb3_softconstraint.tools.benchmark import worker as grid_worker
 from sb3_softconstraint.tools.benchmark.execution import RunInProgress, execute, final_evaluation

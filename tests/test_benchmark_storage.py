@@ -19,7 +19,7 @@ import pytest
 from optuna.trial import TrialState
 
 from sb3_softconstraint.tools.benchmark import main as benchmark_main
-from sb3_softconstraint.tools.benchmark.run import STANDIN_ENV
+from sb3_softconstraint.tools.benchmark.execution import STANDIN_ENV
 
 IDP = "InvertedDoublePendulum-v5"
 #: six runs: three methods x two seeds, 1000 steps, an evaluation every 100
