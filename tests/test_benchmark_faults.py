@@ -177,7 +177,7 @@ def test_a_running_trial_without_a_heartbeat_is_queued_again(tmp_path):
     grid.storage.set_trial_state_values(trial._trial_id, TrialState.RUNNING)  # no heartbeat written
     worker = subprocess.run([*WORKER, "--storage", url, "--out", str(out), "--heartbeat-interval", "1",
                              "--grace-period", "1"], env={**os.environ, STANDIN_ENV: "0.2"},
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
     assert worker.returncode == 0, worker.stdout + worker.stderr
     assert [trial.state for trial in grid.trials()] == [TrialState.FAIL, TrialState.COMPLETE]
 

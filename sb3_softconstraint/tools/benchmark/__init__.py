@@ -20,7 +20,9 @@
     sb3-softcon benchmark report --storage postgresql+psycopg2://user@db/bench --study t1 --out results/t1
 
 Without ``--storage`` the grid's queue is ``<out>/grid.db`` (SQLite): one machine runs the same program as many.
-:mod:`~sb3_softconstraint.tools.benchmark.run` specifies and enqueues the grid and trains one run,
+:mod:`~sb3_softconstraint.tools.benchmark.run` specifies and enqueues the grid,
+:mod:`~sb3_softconstraint.tools.benchmark.spec` says what a run is and where its files go,
+:mod:`~sb3_softconstraint.tools.benchmark.execution` trains and evaluates one run,
 :mod:`~sb3_softconstraint.tools.benchmark.grid` is the queue (an Optuna study),
 :mod:`~sb3_softconstraint.tools.benchmark.worker` works it off, :mod:`~sb3_softconstraint.tools.benchmark.status`
 says where it stands, :mod:`~sb3_softconstraint.tools.benchmark.report` aggregates it (the ablation presets' runs

@@ -10,12 +10,15 @@ decides what runs.
   with the same grid it adds nothing. Several coordinators enqueueing at once could both add a run (Optuna has no
   unique key for it): a worker that claims a copy of a run that is finished, or queued or running ahead of it in
   the queue's order (:func:`queue_position`), prunes its copy (:func:`claim`), so a run still finishes once.
-* **Claim** (:func:`claim`): the storage moves WAITING to RUNNING under a row lock (what ``Study.ask`` does, without
-  its fallback of creating a fresh trial when nothing waits), so each run goes to one worker; runs are claimed in
-  the order they were enqueued, a retried run at its first attempt's place (:func:`queue_position`).
-* **Dead workers**: every claimed trial gets a heartbeat (:class:`Grid` starts none itself, the worker does); a
-  RUNNING trial whose heartbeat is older than the grace period is failed and re-queued with the same attributes by
-  Optuna's retry callback (:func:`retry_stale`), at most ``max_retry`` times.
+* **Claim** (:meth:`Grid.claim`): one transaction moves a trial from WAITING to RUNNING with a conditional update
+  (``... WHERE state = WAITING``, whose row count decides) and writes its first heartbeat, so each trial goes to one
+  worker on SQLite as on PostgreSQL; runs are claimed in the order they were enqueued, a retried run at its first
+  attempt's place (:func:`queue_position`). Every later change of state is conditional the same way.
+* **Dead workers**: the worker beats a claimed trial's heartbeat while it trains; a RUNNING trial whose heartbeat is
+  older than the grace period is failed and re-queued with the same attributes by Optuna's retry callback
+  (:meth:`Grid.retry_stale`), at most ``max_retry`` times; one without a heartbeat gets one, and goes stale after
+  the grace period too. A stopped worker puts its trial back (:meth:`Grid.hand_back`).
+* **Complete once** (:meth:`Grid.complete`): a record whose trial was taken meanwhile goes to the run's retry.
 * **Failed runs** stay FAIL with their ``error``; ``benchmark run --retry-failed`` queues them again.
 
 Without ``--storage`` the grid lives in ``<out>/grid.db`` (SQLite), so one machine runs the same program as many.
