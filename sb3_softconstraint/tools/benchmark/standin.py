@@ -1,10 +1,11 @@
 """A stand-in for rl-zoo3's training, for the harness's own tests: ``SB3_SOFTCON_BENCHMARK_STANDIN=SECONDS``.
 
 Takes the zoo's arguments, imports nothing heavier than NumPy, and writes in SECONDS what a real run's folder has
-(``train.log`` with SB3's ``total_timesteps`` / ``time_elapsed`` lines, a monitor file, ``evaluations.npz``) plus
-``standin_final.json``, the final evaluation, all drawn from a seed of (algorithm, task, seed, budget, params): the
-same run gives the same numbers on any machine. A ``-params`` entry ``standin_fail:1`` makes it exit with an error.
-Run as a file (``python standin.py``), not as a module: the package's imports (torch) would dominate a tiny run.
+(``train.log`` with SB3's ``total_timesteps`` / ``time_elapsed`` lines, ``progress.csv`` in ``$SB3_LOGDIR``, a
+monitor file, ``evaluations.npz``) plus ``standin_final.json``, the final evaluation, all drawn from a seed of
+(algorithm, task, seed, budget, params): the same run gives the same numbers on any machine. A ``-params`` entry
+``standin_fail:1`` makes it exit with an error. Run as a file (``python standin.py``), not as a module: the
+package's imports (torch) would dominate a tiny run.
 """
 
 import argparse
@@ -46,6 +47,11 @@ def main(argv: list[str]) -> None:
         with open(monitor, "a") as file:
             file.write(f"{rng.normal():.6f},{STEPS_PER_EPISODE},{time.time() - start:.6f}\n")
         print(f"|    time_elapsed    | {time.time() - start:.0f} |\n|    total_timesteps | {steps} |", flush=True)
+        if os.environ.get("SB3_LOGDIR"):  # what the ProgressCSV callback writes there
+            progress = Path(os.environ["SB3_LOGDIR"]) / "progress.csv"
+            header = "" if progress.exists() else "time/total_timesteps,time/time_elapsed\n"
+            with open(progress, "a") as file:
+                file.write(f"{header}{steps},{time.time() - start:.3f}\n")
     timesteps = np.arange(args.eval_freq, args.n + 1, args.eval_freq)
     lengths = np.full((len(timesteps), 2), STEPS_PER_EPISODE)
     np.savez(folder / "evaluations.npz", timesteps=timesteps, results=rng.normal(size=(len(timesteps), 2)), ep_lengths=lengths)

@@ -1,0 +1,94 @@
+"""How much of b is noise: the cost gradient of each env's half of the batch, against the other half's.
+
+    python results/b_noise/measure.py --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 InvertedDoublePendulum-v5 \
+        --timesteps 61440 --out results/b_noise
+
+SoftConstraintTRPO with the shipped settings of ``hyperparams/softcon.yml`` (2 envs x 1,024 steps, VecNormalize, the
+paper's 300/400 tanh network, cg 25, 20 critic epochs; the shipped tolerance), seed 0, trained from scratch. At
+every update, besides the update itself, b is computed on each env's 1,024 steps alone (b_1, b_2: two independent
+sets of trajectories, centred cost advantages, as the update computes b), w_e = H^-1 b_e by the update's conjugate
+gradient, and s_ef = b_e . w_f.
+
+If b_e = b + e_e with independent zero-mean noise e_e, then E[s_12] = b'H^-1 b (the signal) and E[s_11] = signal +
+noise N. The step the update sizes from the full batch's b = (b_1 + b_2) / 2 predicts a change of MMD^2 that the
+true b realises only in part: along the recovery direction the expected ratio of realised to predicted change is
+signal / (signal + N / 2), the slope that b's noise alone gives the regression of realised on predicted changes
+(``sb3-softcon benchmark prediction``), before any second-order term.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from sb3_contrib.common.utils import flat_grad
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_softconstraint import SoftConstraintTRPO
+from sb3_softconstraint.envs import make_sparse_vec_env
+
+
+class SplitHalves(SoftConstraintTRPO):
+    """Records, at every update, s_ef = b_e . H^-1 b_f for the batch's two envs."""
+
+    records: list[dict[str, float]]
+
+    def _linearise(self):
+        buffer = self.rollout_buffer
+        halves = []
+        for env in range(buffer.n_envs):
+            obs = th.as_tensor(buffer.observations[:, env], device=self.device)
+            actions = th.as_tensor(buffer.actions[:, env], device=self.device)
+            advantages = th.as_tensor(buffer.cost_advantages[:, env], device=self.device)
+            halves.append((obs, actions, advantages - advantages.mean()))
+        problem = super()._linearise()
+        cost_b = []
+        for obs, actions, advantages in halves:
+            log_prob = self.policy.get_distribution(obs).log_prob(actions)
+            cost_b.append(flat_grad((advantages * log_prob).mean(), problem.actor_params).detach())
+        w = problem.solve(th.stack(cost_b))
+        s = [[float(cost_b[e] @ w[f]) for f in range(2)] for e in range(2)]
+        self.records.append({"s11": s[0][0], "s22": s[1][1], "s12": s[0][1], "s21": s[1][0], "s_full": problem.s})
+        return problem
+
+
+def measure(env_id: str, timesteps: int, seed: int) -> dict[str, float]:
+    th.set_num_threads(1)
+    env = VecNormalize(make_sparse_vec_env(env_id, n_envs=2, seed=seed), gamma=0.99)
+    model = SplitHalves("MlpPolicy", env, demos=env_id, n_steps=1024, batch_size=128, cg_max_steps=25, cg_damping=0.1,
+                        n_critic_updates=20, learning_rate=1e-3, target_kl=0.01,
+                        policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh), seed=seed)  # fmt: skip
+    model.records = []
+    model.learn(timesteps)
+    rows = model.records
+    signal = np.mean([(row["s12"] + row["s21"]) / 2 for row in rows])
+    noise = np.mean([(row["s11"] + row["s22"]) / 2 for row in rows]) - signal
+    return {"env": env_id, "seed": seed, "updates": len(rows), "signal": float(signal), "noise_per_half": float(noise),
+            "expected_slope": float(signal / (signal + noise / 2)), "updates_detail": rows}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", required=True)
+    parser.add_argument("--timesteps", type=int, default=61_440)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("results/b_noise"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary_path = args.out / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    for env_id in args.envs:
+        result = measure(env_id, args.timesteps, args.seed)
+        summary[env_id] = result
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        print(env_id, {key: value for key, value in result.items() if key != "updates_detail"}, flush=True)
+    lines = ["| task | updates | signal b'H^-1 b | noise per half | expected slope from noise |", "|---|---|---|---|---|"]
+    for env_id, result in sorted(summary.items()):
+        lines.append(f"| {env_id} | {result['updates']} | {result['signal']:.3g} | {result['noise_per_half']:.3g} | "
+                     f"{result['expected_slope']:.2f} |")  # fmt: skip
+    (args.out / "table.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
