@@ -152,6 +152,22 @@ def test_a_record_finished_after_its_trial_was_taken_reaches_the_study_once(tmp_
     assert [entry["final_mean"] for entry in grid.records()] == [5.0] and grid.trials()[1].value == 5.0
 
 
+def test_a_run_left_failed_between_a_stale_trial_and_its_retry_is_queued_again(tmp_path):
+    """A worker SIGKILLed after failing a stale trial and before queuing its retry: the next sweep queues it."""
+    grid = Grid(f"sqlite:///{tmp_path / 'grid.db'}", create=True, heartbeat_interval=1, grace_period=1)
+    grid.enqueue(specs(2), PROTOCOL)
+    stranded, broken = grid.claim(), grid.claim()
+    assert grid._finish(stranded._trial_id, TrialState.FAIL)  # failed as stale; the retry never queued
+    grid.fail(broken, "RuntimeError: the run failed")  # a run that failed on its own stays failed
+    grid.retry_stale()
+    states = grid.run_states()
+    assert states[stranded.user_attrs["run_id"]].state == TrialState.WAITING
+    assert states[broken.user_attrs["run_id"]].state == TrialState.FAIL
+    grid.retry_stale()  # nothing more: one retry
+    assert [trial.state for trial in grid.trials()].count(TrialState.WAITING) == 1
+    assert grid.claim().user_attrs["run_id"] == stranded.user_attrs["run_id"]
+
+
 def test_a_cut_short_final_eval_json_is_a_run_to_train_again(tmp_path, monkeypatch):
     spec = RunSpec("ppo", "Hopper-v5", 1, 1000)
     marker = final_eval_path(tmp_path, spec)

@@ -252,6 +252,14 @@ class Grid:
         for trial_id in self.storage._get_stale_trial_ids(self.study_id):
             if self._finish(trial_id, TrialState.FAIL) and callback is not None:
                 callback(self.study, copy.deepcopy(self.storage.get_trial(trial_id)))
+        if callback is None:
+            return
+        # Failing a stale trial and queuing its retry are two transactions: a worker killed between them leaves the
+        # run FAIL without an error (every other failure records one). Queue those too; the callback keeps to
+        # max_retry, and a retry queued twice is pruned by the claim.
+        for state in self.run_states().values():
+            if state.state == TrialState.FAIL and "error" not in state.trial.user_attrs:
+                callback(self.study, copy.deepcopy(state.trial))
 
     def claim(self) -> FrozenTrial | None:
         """Move one WAITING run to RUNNING for this process (None when nothing waits), the first in the queue's order
