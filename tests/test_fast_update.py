@@ -5,15 +5,19 @@ import copy
 
 import pytest
 import torch as th
+from gymnasium import spaces
 from helpers import GUIDED_CLASSES, TINY, collect_one_batch, controller_demos
 from sb3_contrib import TRPO
 from sb3_contrib.common.utils import conjugate_gradient_solver
 from stable_baselines3.common.distributions import kl_divergence
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+from torch.nn.utils import parameters_to_vector
 
 from sb3_softconstraint import SoftConstraintTRPO
 from sb3_softconstraint.baselines import AnnealedMMDPenaltyTRPO, MMDImitation, MMDPenaltyTRPO, POfD, PretrainedTRPO
 from sb3_softconstraint.common.fisher import CG_START_SCALE, AutogradFisher, MlpFisher, batched_conjugate_gradient
-from sb3_softconstraint.common.guided import DemoGuidedTRPO
+from sb3_softconstraint.common.guided import DemoGuidedTRPO, actor_parameters
 
 ENVS = {"box": "Pendulum-v1", "discrete": "CartPole-v1"}
 
@@ -33,11 +37,13 @@ def reference_fisher(model: TRPO, obs: th.Tensor):
     return params, old, lambda vector: model.hessian_vector_product(params, grad_kl, vector)
 
 
+@pytest.mark.parametrize("share", [True, False], ids=["shared", "separate_extractors"])
 @pytest.mark.parametrize("space", sorted(ENVS))
 @pytest.mark.parametrize("net_arch", [[16, 16], [], [32]])
-def test_mlp_fisher_equals_sb3_contribs_hessian_vector_product(space, net_arch):
+def test_mlp_fisher_equals_sb3_contribs_hessian_vector_product(space, net_arch, share):
     # Small damping, so that the comparison is of the Fisher part.
-    model = TRPO("MlpPolicy", ENVS[space], seed=0, cg_damping=1e-3, policy_kwargs=dict(net_arch=net_arch))
+    policy_kwargs = dict(net_arch=net_arch, share_features_extractor=share)
+    model = TRPO("MlpPolicy", ENVS[space], seed=0, cg_damping=1e-3, policy_kwargs=policy_kwargs)
     with th.no_grad():  # away from the initialisation's zero biases, log_std, small last layer
         for param in model.policy.parameters():
             param.add_(0.3 * th.randn_like(param))
@@ -67,6 +73,64 @@ def test_autograd_fisher_is_sb3_contribs_product_and_used_with_gsde():
     vectors = th.randn(2, sum(p.numel() for p in params))
     for vector, product in zip(vectors, fisher(vectors), strict=True):
         assert th.allclose(product, hvp(vector), rtol=1e-6, atol=1e-7)
+
+
+class LinearFeatures(BaseFeaturesExtractor):
+    """A features extractor with parameters (a tanh layer): the actor's and the critic's are separate networks
+    with ``share_features_extractor=False``."""
+
+    def __init__(self, observation_space: spaces.Box, features_dim: int = 8):
+        super().__init__(observation_space, features_dim)
+        self.layer = nn.Sequential(nn.Linear(observation_space.shape[0], features_dim), nn.Tanh())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.layer(observations)
+
+
+@pytest.mark.parametrize("space", sorted(ENVS))
+def test_separate_extractors_with_parameters_step_sb3_contribs_actor(space):
+    """The trust region moves what sb3-contrib's TRPO moves (the actor's extractor, not the critic's), with its
+    Fisher product; the critic fit trains the critic's own extractor."""
+    policy_kwargs = dict(net_arch=[16], features_extractor_class=LinearFeatures, share_features_extractor=False)
+    model = SoftConstraintTRPO(
+        "MlpPolicy", ENVS[space], demos=demos_for(ENVS[space]), seed=0, **{**TINY, "policy_kwargs": policy_kwargs}
+    )
+    obs = th.randn(64, *model.observation_space.shape)
+    params, old, hvp = reference_fisher(model, obs)
+    assert [id(param) for param in actor_parameters(model.policy)] == [id(param) for param in params]
+    kl = kl_divergence(model.policy.get_distribution(obs), old).mean()
+    fisher = model._fisher_products(obs, old, kl)
+    assert isinstance(fisher, AutogradFisher)
+    vectors = th.randn(2, sum(p.numel() for p in params))
+    for vector, product in zip(vectors, fisher(vectors), strict=True):
+        assert th.allclose(product, hvp(vector), rtol=1e-6, atol=1e-7)
+
+    extractors = {name: model.policy.get_submodule(name) for name in ("pi_features_extractor", "vf_features_extractor")}
+    before = {name: parameters_to_vector(module.parameters()).clone() for name, module in extractors.items()}
+    model.learn(2 * TINY["n_steps"])
+    for name, module in extractors.items():
+        assert not th.equal(before[name], parameters_to_vector(module.parameters())), name
+
+
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("space", sorted(ENVS))
+def test_separate_extractors_train_as_the_shared_one(cls, space):
+    """``share_features_extractor=False`` with SB3's parameter-free extractor is the same function as the shared
+    one: every demo-guided class trains with it, to the same parameters bit for bit."""
+    env_id = ENVS[space]
+    extra = dict(penalty_coef=1.0) if cls in (MMDPenaltyTRPO, AnnealedMMDPenaltyTRPO) else {}
+    extra |= dict(pretrain_epochs=1) if cls is PretrainedTRPO else {}
+    trained = []
+    for share in (True, False):
+        policy_kwargs = dict(net_arch=[16, 16], share_features_extractor=share)
+        model = cls("MlpPolicy", env_id, demos=demos_for(env_id), seed=1, **{**TINY, "policy_kwargs": policy_kwargs}, **extra)
+        assert model.policy.share_features_extractor is share
+        initial = parameters_to_vector(model.policy.parameters()).clone()
+        model.learn(2 * TINY["n_steps"])
+        assert model._n_updates == 2
+        trained.append(parameters_to_vector(model.policy.parameters()))
+        assert not th.equal(initial, trained[-1])
+    assert th.equal(*trained)
 
 
 def test_batched_cg_is_sb3_contribs_cg_on_each_row():

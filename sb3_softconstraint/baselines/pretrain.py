@@ -10,7 +10,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_softconstraint.common.demos import Demonstrations
-from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal
+from sb3_softconstraint.common.guided import DemoGuidedTRPO, DemoSource, LinearisedProblem, StepProposal, actor_parameters
 from sb3_softconstraint.common.parameter_docs import document_parameters
 
 SelfPretrainedTRPO = TypeVar("SelfPretrainedTRPO", bound="PretrainedTRPO")
@@ -58,7 +58,7 @@ def pretrain_policy(
         actions = np.clip(actions, model.action_space.low, model.action_space.high)
     obs_t = th.tensor(obs, device=model.device)
     actions_t = th.tensor(actions, device=model.device)
-    actor_params = [param for name, param in model.policy.named_parameters() if "value" not in name]
+    actor_params = actor_parameters(model.policy)
     optimizer = th.optim.Adam(actor_params, lr=learning_rate)
     rng = np.random.default_rng(seed) if seed is not None else np.random
     model.policy.set_training_mode(True)

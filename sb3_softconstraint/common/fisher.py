@@ -98,7 +98,9 @@ class MlpFisher:
         self.layers: list[tuple[str, nn.Linear, th.Tensor]] = []
         self.derivatives: list[th.Tensor | None] = []
         with th.no_grad():
-            hidden = policy.extract_features(obs, policy.pi_features_extractor)
+            # The actor's features as ActorCriticPolicy.get_distribution takes them (its own extract_features returns
+            # the actor's and the critic's pair when share_features_extractor=False).
+            hidden = super(ActorCriticPolicy, policy).extract_features(obs, policy.pi_features_extractor)
             modules = [
                 (f"mlp_extractor.policy_net.{name}", module)
                 for name, module in policy.mlp_extractor.policy_net.named_children()

@@ -188,6 +188,15 @@ def _prefer_fused_adam(optimizer: th.optim.Optimizer) -> None:
             group["fused"] = True
 
 
+def actor_parameters(policy: nn.Module) -> list[nn.Parameter]:
+    """The parameters the trust-region step moves: sb3-contrib TRPO's (the names without "value"), less the critic's
+    own features extractor of a policy with ``share_features_extractor=False``, which the critic fit trains."""
+    critic_only = set()
+    if not getattr(policy, "share_features_extractor", True):
+        critic_only = {id(param) for param in policy.vf_features_extractor.parameters()}
+    return [param for name, param in policy.named_parameters() if "value" not in name and id(param) not in critic_only]
+
+
 @document_parameters
 class DemoGuidedTRPO(TRPO):
     """
@@ -614,7 +623,7 @@ class DemoGuidedTRPO(TRPO):
         obs = obs_as_tensor(obs_np, self.device)
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
         cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
-        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        actor_params = actor_parameters(self.policy)
         optimizers = [self.policy.optimizer, *([self.cost_critic_optimizer] if self.uses_mmd else [])]
         for optimizer in optimizers:
             _prefer_fused_adam(optimizer)
@@ -731,7 +740,7 @@ class DemoGuidedTRPO(TRPO):
             with th.no_grad():
                 old_distribution = copy.copy(self.policy.get_distribution(obs))
             kl = kl_divergence(self.policy.get_distribution(obs), old_distribution).mean()
-        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        actor_params = actor_parameters(self.policy)
         if MlpFisher.supports(self.policy, actor_params):
             return MlpFisher(self.policy, actor_params, obs, old_distribution, self.cg_damping)
         return AutogradFisher(self.hessian_vector_product, list(self.policy.named_parameters()), kl)
