@@ -122,6 +122,60 @@ def test_rollout_stops_when_a_callback_says_so(pendulum_demos):
     assert model.num_timesteps == 5 and model.rollout_buffer.pos == 4
 
 
+class BackpropagatesThroughLocals(BaseCallback):
+    """Uses the rollout's tensors in autograd (a small layer on the observations, a weight on the values and
+    log-probabilities, backward at every step and at the rollout's end) and notes what kind of tensors they were."""
+
+    TENSORS = ("obs_tensor", "values", "log_probs", "terminal_value")
+
+    def __init__(self, n_values: int):
+        super().__init__()
+        self.layer = th.nn.Linear(n_values, 1)
+        self.weight = th.ones(1, requires_grad=True)
+        self.kinds: list[tuple] = []
+        self.backwards = 0
+
+    def backpropagate(self) -> None:
+        used = {name: self.locals[name] for name in self.TENSORS if isinstance(self.locals.get(name), th.Tensor)}
+        self.kinds.append(tuple((name, t.is_inference(), t.requires_grad, t.dtype, t.shape) for name, t in used.items()))
+        loss = self.weight * used["values"].float().sum()
+        if "obs_tensor" in used:
+            loss = loss + self.layer(used["obs_tensor"].float().reshape(len(used["obs_tensor"]), -1)).sum()
+            loss = loss + self.weight * used["log_probs"].sum()
+        if "terminal_value" in used:
+            loss = loss + self.weight * used["terminal_value"].sum()
+        loss.sum().backward()
+        self.backwards += 1
+
+    def _on_step(self) -> bool:
+        self.backpropagate()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.backpropagate()
+
+
+@pytest.mark.parametrize("case", sorted(ROLLOUT_CASES))
+def test_callbacks_can_backpropagate_through_the_rollouts_tensors(case, pendulum_demos, cartpole_demos):
+    """A callback gets the tensors SB3's loop gives it: made without grad, not inference tensors, so that it can use
+    them in autograd; the same kinds as SB3's, step for step."""
+    spec = ROLLOUT_CASES[case]
+    demos = cartpole_demos if spec["env_id"] == "CartPole-v1" else pendulum_demos
+    kinds = []
+    for collect in (SoftConstraintTRPO.collect_rollouts, OnPolicyAlgorithm.collect_rollouts):
+        env = make_vec_env(spec["env_id"], n_envs=spec["n_envs"], seed=7)
+        model = SoftConstraintTRPO("MlpPolicy", env, demos=demos, seed=3, **{**TINY, "n_steps": 210}, **spec["kwargs"])
+        recorder = BackpropagatesThroughLocals(int(np.prod(model.observation_space.shape)))
+        _, callback = model._setup_learn(model.n_steps * model.n_envs, callback=recorder)
+        callback.on_training_start({}, {})  # a dict of its own: update_locals adds to it
+        assert collect(model, model.env, callback, model.rollout_buffer, model.n_steps)
+        assert recorder.backwards == model.n_steps + 1 and recorder.layer.weight.grad is not None
+        kinds.append(recorder.kinds)
+    assert kinds[0] == kinds[1]
+    if spec["env_id"] == "Pendulum-v1":  # a time limit at step 200: the terminal value is among the locals
+        assert any("terminal_value" in [kind[0] for kind in step] for step in kinds[0])
+
+
 # ---------------------------------------------------------------- the critic fit
 def reference_fit_critics(self) -> None:
     """The critic loop as it was before issue 26: per minibatch, value step then cost step, one at a time."""

@@ -440,9 +440,11 @@ class DemoGuidedTRPO(TRPO):
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 self.policy.reset_noise(env.num_envs)
 
+            obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
             with th.inference_mode():
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
                 actions, values, log_probs = forward(obs_tensor)
+            # Callbacks see SB3's tensors, made without grad but not inference tensors, which autograd refuses to save.
+            values, log_probs = values.clone(), log_probs.clone()
             actions = actions.cpu().numpy()
 
             clipped_actions = actions
@@ -473,7 +475,7 @@ class DemoGuidedTRPO(TRPO):
                 terminal_observation = infos[idx].get("terminal_observation")
                 if done and terminal_observation is not None and infos[idx].get("TimeLimit.truncated", False):
                     terminal_obs = self.policy.obs_to_tensor(terminal_observation)[0]
-                    with th.inference_mode():
+                    with th.no_grad():
                         terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
                     rewards[idx] += self.gamma * terminal_value
                     if record_truncations:
@@ -490,7 +492,7 @@ class DemoGuidedTRPO(TRPO):
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
-        with th.inference_mode():
+        with th.no_grad():
             values = self.policy.predict_values(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
 
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
