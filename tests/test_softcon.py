@@ -1,5 +1,6 @@
 """Behaviour of SoftConstraintTRPO on tiny budgets (Pendulum and CartPole, small networks)."""
 
+import dataclasses
 import json
 import math
 import zipfile
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 import torch as th
 from helpers import (
+    GUIDED_CLASSES,
     TINY,
     TRPO_COMPARISON,
     actor_vector,
@@ -26,6 +28,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
 from sb3_softconstraint import SoftConstraintTRPO
+from sb3_softconstraint.shipped import shipped_demos
 
 
 def test_huge_tolerance_gives_trpo_step(pendulum_demos):
@@ -158,6 +161,96 @@ def test_load_without_env_predicts_and_demos_can_be_reattached(pendulum_demos, t
     learner.set_demos(pendulum_demos)
     learner.learn(128, reset_num_timesteps=False)
     assert learner._n_updates == 2
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """Duck-typed stand-in for imitation's Trajectory: one observation more than actions, and the rewards."""
+
+    obs: np.ndarray
+    acts: np.ndarray
+    rews: np.ndarray
+
+
+def episodes_of(demos) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(obs with a final observation appended, acts, rews) of each episode of ``demos``."""
+    bounds = [*np.flatnonzero(demos.episode_starts), len(demos)]
+    return [
+        (np.vstack([demos.obs[a:b], demos.obs[b - 1 : b] + 1.0]), demos.acts[a:b], demos.rews[a:b])
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+
+
+def demo_source(kind: str, pendulum_demos):
+    """(env id, the ``demos=`` source, its raw obs/acts/episode_starts/rews) of each kind of source."""
+    if kind == "handle":
+        with np.load(shipped_demos("Hopper-v5")) as archive:
+            return "Hopper-v5", "Hopper-v5", {key: archive[key] for key in archive.files}
+    arrays = {key: np.array(getattr(pendulum_demos, key)) for key in ("obs", "acts", "episode_starts", "rews")}
+    if kind == "arrays":
+        return "Pendulum-v1", dict(arrays), arrays
+    if kind == "trajectories":
+        return "Pendulum-v1", [Trajectory(*episode) for episode in episodes_of(pendulum_demos)], arrays
+    types = pytest.importorskip("imitation.data.types")
+    trajectories = [
+        types.TrajectoryWithRew(obs=obs, acts=acts, infos=None, terminal=True, rews=rews)
+        for obs, acts, rews in episodes_of(pendulum_demos)
+    ]
+    return "Pendulum-v1", trajectories, arrays
+
+
+@pytest.mark.parametrize("kind", ["arrays", "trajectories", "imitation", "handle"])
+def test_save_demos_and_load_demos_round_trip(kind, pendulum_demos, tmp_path):
+    env_id, source, raw = demo_source(kind, pendulum_demos)
+    model = SoftConstraintTRPO("MlpPolicy", env_id, demos=source, seed=0, **TINY)
+    model.learn(128)
+    model.save(tmp_path / "model")
+    assert model.save_demos(tmp_path / "demos") == tmp_path / "demos.npz"
+
+    loaded = SoftConstraintTRPO.load(tmp_path / "model", env=make_vec_env(env_id))
+    if kind != "handle":  # in-memory demos leave no reference in the model
+        with pytest.raises(ValueError, match="load_demos"):
+            loaded.learn(128, reset_num_timesteps=False)
+    loaded.load_demos(tmp_path / "demos")
+    demos = loaded._resolve_demos()
+    assert demos.n_pairs == len(raw["obs"]) > 0
+    for key, expected in raw.items():
+        np.testing.assert_array_equal(getattr(demos, key), expected, err_msg=key)
+    assert loaded.demos_reference == str((tmp_path / "demos.npz").resolve())
+    before = actor_vector(loaded).clone()
+    loaded.learn(128, reset_num_timesteps=False)
+    assert loaded._n_updates == 2 and not th.equal(before, actor_vector(loaded))
+
+
+def test_save_demos_and_load_demos_errors(pendulum_demos, tmp_path):
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", seed=0, **TINY)
+    with pytest.raises(ValueError, match="has no demonstrations"):
+        model.save_demos(tmp_path / "demos")
+    with pytest.raises(FileNotFoundError, match="save_demos"):
+        model.load_demos(tmp_path / "demos")
+    # A name that is also a shipped handle reads the file or fails, never the shipped demos.
+    hopper = SoftConstraintTRPO("MlpPolicy", "Hopper-v5", seed=0, **TINY)
+    with pytest.raises(FileNotFoundError, match="save_demos"):
+        hopper.load_demos("Hopper-v5")
+    assert hopper.demos is None
+    # The demos are checked against the spaces when they are attached.
+    model.set_demos(pendulum_demos)
+    model.save_demos("pendulum")
+    with pytest.raises(ValueError, match="shape"):
+        hopper.load_demos("pendulum.npz")
+
+
+@pytest.mark.parametrize("cls", GUIDED_CLASSES, ids=lambda cls: cls.__name__)
+def test_every_guided_class_trains_after_load_and_load_demos(cls, pendulum_demos, tmp_path):
+    model = cls("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, seed=0, **TINY)
+    model.learn(128)
+    model.save(tmp_path / "model")
+    model.save_demos(tmp_path / "demos")
+    loaded = cls.load(tmp_path / "model", env=make_vec_env("Pendulum-v1"))
+    loaded.load_demos(tmp_path / "demos")
+    assert loaded._resolve_demos() == pendulum_demos
+    loaded.learn(128, reset_num_timesteps=False)
+    assert loaded._n_updates == 2
 
 
 def test_same_seed_same_result(pendulum_demos):

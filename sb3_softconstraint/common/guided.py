@@ -12,6 +12,7 @@ import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, partial
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -398,6 +399,29 @@ class DemoGuidedTRPO(TRPO):
         self._demo_data = None
         self._resolve_demos()
 
+    def save_demos(self, path: str | Path) -> Path:
+        """Write the demonstrations to an ``.npz`` archive for :meth:`load_demos`, as SB3's ``save_replay_buffer``
+        does for a replay buffer: ``save()`` keeps only where the demos came from (``demos_reference``), which
+        in-memory demos (arrays, trajectories) do not have.
+
+        :param path: the file to write; ``.npz`` is appended to a name with another suffix or none
+        :return: the path of the written file
+        """
+        return self._resolve_demos().save(path)
+
+    def load_demos(self, path: str | Path) -> None:
+        """Attach the demonstrations :meth:`save_demos` wrote, e.g. after ``load()``, as :meth:`set_demos` does
+        (checked against the spaces now); ``demos_reference`` becomes that file.
+
+        :param path: the file :meth:`save_demos` wrote (its ``.npz`` suffix may be left out, as there)
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        if not path.is_file():  # checked here: a missing "Hopper-v5.npz" must not fall back to the shipped handle
+            raise FileNotFoundError(f"no demonstrations at '{path}': write them with model.save_demos(path) first")
+        self.set_demos(path)
+
     def _resolve_demos(self) -> Demonstrations:
         if self._demo_data is None:
             source = self.demos
@@ -406,7 +430,7 @@ class DemoGuidedTRPO(TRPO):
             if source is None:
                 raise ValueError(
                     f"{type(self).__name__} has no demonstrations: pass demos=... to the constructor, to load(path, "
-                    "env=env, demos=...), or call model.set_demos(...) before learn()"
+                    "env=env, demos=...), or call model.set_demos(...) or model.load_demos(path) before learn()"
                 )
             demos = Demonstrations.load(source, self.observation_space, self.action_space)
             self._demo_data = demos
