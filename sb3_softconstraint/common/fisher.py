@@ -72,11 +72,11 @@ class MlpFisher:
     """The damped Fisher products H V + damping V at theta_k of an SB3 MLP actor, for a block V (k, n) at once.
 
     Equal to sb3-contrib's ``hessian_vector_product`` on each row (tests/test_fast_update.py), for the actor of an
-    :class:`ActorCriticPolicy` whose features extractor has no parameters, whose ``mlp_extractor.policy_net`` is
-    Linear layers and element-wise activations and whose ``action_net`` is Linear, with a diagonal Gaussian (no
-    gSDE) or a categorical distribution; :meth:`supports` says whether a policy is one. ``params`` are the actor's
-    parameters in the order of the flat vectors; ``obs`` the observations the KL is averaged over and
-    ``old_distribution`` the distribution at theta_k on them.
+    :class:`ActorCriticPolicy` whose actor's features extractor (shared or not) has no parameters, whose
+    ``mlp_extractor.policy_net`` is Linear layers and element-wise activations and whose ``action_net`` is Linear,
+    with a diagonal Gaussian (no gSDE) or a categorical distribution; :meth:`supports` says whether a policy is one.
+    ``params`` are the actor's parameters in the order of the flat vectors; ``obs`` the observations the KL is
+    averaged over and ``old_distribution`` the distribution at theta_k on them.
     """
 
     def __init__(
