@@ -12,6 +12,7 @@ import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, partial
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -239,6 +240,15 @@ def _prefer_fused_adam(optimizer: th.optim.Optimizer) -> None:
             group["fused"] = True
 
 
+def actor_parameters(policy: nn.Module) -> list[nn.Parameter]:
+    """The parameters the trust-region step moves: sb3-contrib TRPO's (the names without "value"), less the critic's
+    own features extractor of a policy with ``share_features_extractor=False``, which the critic fit trains."""
+    critic_only = set()
+    if not getattr(policy, "share_features_extractor", True):
+        critic_only = {id(param) for param in policy.vf_features_extractor.parameters()}
+    return [param for name, param in policy.named_parameters() if "value" not in name and id(param) not in critic_only]
+
+
 @document_parameters
 class DemoGuidedTRPO(TRPO):
     """
@@ -456,6 +466,29 @@ class DemoGuidedTRPO(TRPO):
         self._demo_data = None
         self._resolve_demos()
 
+    def save_demos(self, path: str | Path) -> Path:
+        """Write the demonstrations to an ``.npz`` archive for :meth:`load_demos`, as SB3's ``save_replay_buffer``
+        does for a replay buffer: ``save()`` keeps only where the demos came from (``demos_reference``), which
+        in-memory demos (arrays, trajectories) do not have.
+
+        :param path: the file to write; ``.npz`` is appended to a name with another suffix or none
+        :return: the path of the written file
+        """
+        return self._resolve_demos().save(path)
+
+    def load_demos(self, path: str | Path) -> None:
+        """Attach the demonstrations :meth:`save_demos` wrote, e.g. after ``load()``, as :meth:`set_demos` does
+        (checked against the spaces now); ``demos_reference`` becomes that file.
+
+        :param path: the file :meth:`save_demos` wrote (its ``.npz`` suffix may be left out, as there)
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        if not path.is_file():  # checked here: a missing "Hopper-v5.npz" must not fall back to the shipped handle
+            raise FileNotFoundError(f"no demonstrations at '{path}': write them with model.save_demos(path) first")
+        self.set_demos(path)
+
     def _resolve_demos(self) -> Demonstrations:
         if self._demo_data is None:
             source = self.demos
@@ -464,7 +497,7 @@ class DemoGuidedTRPO(TRPO):
             if source is None:
                 raise ValueError(
                     f"{type(self).__name__} has no demonstrations: pass demos=... to the constructor, to load(path, "
-                    "env=env, demos=...), or call model.set_demos(...) before learn()"
+                    "env=env, demos=...), or call model.set_demos(...) or model.load_demos(path) before learn()"
                 )
             demos = Demonstrations.load(source, self.observation_space, self.action_space)
             self._demo_data = demos
@@ -499,9 +532,11 @@ class DemoGuidedTRPO(TRPO):
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 self.policy.reset_noise(env.num_envs)
 
+            obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
             with th.inference_mode():
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
                 actions, values, log_probs = forward(obs_tensor)
+            # Callbacks see SB3's tensors, made without grad but not inference tensors, which autograd refuses to save.
+            values, log_probs = values.clone(), log_probs.clone()
             actions = actions.cpu().numpy()
 
             clipped_actions = actions
@@ -532,7 +567,7 @@ class DemoGuidedTRPO(TRPO):
                 terminal_observation = infos[idx].get("terminal_observation")
                 if done and terminal_observation is not None and infos[idx].get("TimeLimit.truncated", False):
                     terminal_obs = self.policy.obs_to_tensor(terminal_observation)[0]
-                    with th.inference_mode():
+                    with th.no_grad():
                         terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
                     rewards[idx] += self.gamma * terminal_value
                     if record_truncations:
@@ -549,7 +584,7 @@ class DemoGuidedTRPO(TRPO):
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
-        with th.inference_mode():
+        with th.no_grad():
             values = self.policy.predict_values(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
 
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
@@ -724,7 +759,7 @@ class DemoGuidedTRPO(TRPO):
         obs = obs_as_tensor(obs_np, self.device)
         returns = th.as_tensor(buffer.flat_view("returns"), device=self.device)
         cost_returns = th.as_tensor(buffer.flat_view("cost_returns"), device=self.device)
-        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        actor_params = actor_parameters(self.policy)
         optimizers = [self.policy.optimizer, *([self.cost_critic_optimizer] if self.uses_mmd else [])]
         for optimizer in optimizers:
             _prefer_fused_adam(optimizer)
@@ -846,7 +881,7 @@ class DemoGuidedTRPO(TRPO):
             with th.no_grad():
                 old_distribution = copy.copy(self.policy.get_distribution(obs))
             kl = kl_divergence(self.policy.get_distribution(obs), old_distribution).mean()
-        actor_params = [param for name, param in self.policy.named_parameters() if "value" not in name]
+        actor_params = actor_parameters(self.policy)
         if MlpFisher.supports(self.policy, actor_params):
             return MlpFisher(self.policy, actor_params, obs, old_distribution, self.cg_damping)
         return AutogradFisher(self.hessian_vector_product, list(self.policy.named_parameters()), kl)
