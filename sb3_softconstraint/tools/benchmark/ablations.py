@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from sb3_softconstraint.paper import METHOD_NAMES
-from sb3_softconstraint.tools.benchmark.report import OURS, evaluations_path, improvement_interval, rounded, update_summary
+from sb3_softconstraint.tools.benchmark.records import OURS, evaluations_path, improvement_interval, rounded, update_summary
 
 #: the variant names ``build_specs`` gives each preset's runs, and the settings they carry
 PRESET_VARIANTS = {

@@ -11,46 +11,36 @@ batches of the methods that log MMD^2 ended from the demos) and one learning-cur
 ``evaluations.npz``; for the runs of the ablation presets, ``ablations.md`` / ``ablations.json`` and their figure
 (:mod:`~sb3_softconstraint.tools.benchmark.ablations`). ``compare`` sets the runs of a grid's variants beside a
 reference grid's runs of the same seeds. ``tables`` keeps the result tables quoted in the docs equal to the
-``seeds.md`` they come from.
+``seeds.md`` they come from. The runs' records and the statistics over them come from
+:mod:`~sb3_softconstraint.tools.benchmark.records`, below this module and the ablations alike.
 """
 
 import argparse
-import contextlib
 import csv
 import json
 import re
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sb3_softconstraint import shipped
 from sb3_softconstraint.paper import DEMO_RETURNS as PAPER_DEMO_RETURN
 from sb3_softconstraint.paper import METHOD_NAMES
 from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
-from sb3_softconstraint.tools.benchmark.run import RunSpec, zoo_run_folder
-
-
-def load_records(out: Path) -> list[dict[str, Any]]:
-    return [json.loads(path.read_text()) for path in sorted((out / "runs").glob("*/final_eval.json"))]
-
-
-def random_returns() -> dict[str, float]:
-    """Random-policy dense returns per task, from the committed calibration (``demos/calibration.json``)."""
-    data = shipped.calibration()
-    return {env: entry["random_policy"]["dense_mean"] for env, entry in data.items() if "random_policy" in entry}
-
-
-def demo_returns() -> dict[str, float]:
-    """Our shipped imperfect demo's return per task (from its manifest)."""
-    result = {}
-    for manifest in shipped.data_dir("demos").glob("*/manifest.json"):
-        data = json.loads(manifest.read_text())
-        value = data.get("imperfect", {}).get("mean_return")
-        if value is not None:
-            result[data.get("env", manifest.parent.name)] = float(value)
-    return result
+from sb3_softconstraint.tools.benchmark.ablations import write_ablations
+from sb3_softconstraint.tools.benchmark.records import (
+    OURS,
+    demo_returns,
+    evaluations_path,
+    improvement_interval,
+    iqm_intervals,
+    load_records,
+    random_returns,
+    rounded,
+    run_folder,
+    train_log,
+    update_summary,
+)
 
 
 def write_table(records: list[dict[str, Any]], out: Path) -> None:
@@ -74,11 +64,6 @@ def write_table(records: list[dict[str, Any]], out: Path) -> None:
     shown = [f"{env} {demos[env]:.2f} / {PAPER_DEMO_RETURN[env]:.2f}" for env in sorted(demos) if env in PAPER_DEMO_RETURN]
     lines += ["", "Demo returns (ours / paper): " + ", ".join(shown)]
     (out / "table.md").write_text("\n".join(lines) + "\n")
-
-
-def rounded(value: float) -> str:
-    """A return as the tables print it: one decimal below 100 in magnitude, none from there on."""
-    return f"{value:.1f}" if abs(value) < 100 else f"{value:.0f}"
 
 
 def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
@@ -114,28 +99,6 @@ def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
     (out / "seeds.md").write_text("\n".join(lines))
 
 
-@contextlib.contextmanager
-def _seeded_bootstrap() -> Iterator[None]:
-    """numpy's global RNG seeded for rliable's bootstrap and restored after it, so that a report's intervals are the
-    same on every rerun: rliable draws its resamples from ``np.random`` whatever random state it is given."""
-    state = np.random.get_state()
-    np.random.seed(0)
-    try:
-        yield
-    finally:
-        np.random.set_state(state)
-
-
-def iqm_intervals(scores: dict[str, np.ndarray]) -> dict[str, tuple[float, float, float]]:
-    """rliable's IQM and 95% stratified-bootstrap interval per method; ``scores[method]`` is (runs, tasks)."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    with _seeded_bootstrap():
-        point, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
-    return {algo: (float(point[algo][0]), float(intervals[algo][0][0]), float(intervals[algo][1][0])) for algo in scores}
-
-
 def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
     """rliable's IQM with 95% stratified-bootstrap intervals, returns normalised by the demo (and random) return."""
     randoms, demos = random_returns(), demo_returns()
@@ -166,23 +129,6 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         lines.append(f"| {name} | {value['iqm']:.3f} | [{low:.3f}, {high:.3f}] | {runs} |")
     lines.append(f"\nTasks: {', '.join(envs)}; normalisation (R - random) / (demo - random).")
     (out / "iqm.md").write_text("\n".join(lines) + "\n")
-
-
-#: the method whose probability of improvement over every other method ``improvement.md`` reports
-OURS = "softcon"
-
-
-def improvement_interval(ours: np.ndarray, other: np.ndarray) -> tuple[float, float, float]:
-    """rliable's probability of improvement P(ours > other) (the Mann-Whitney U statistic over all pairs of runs,
-    ties counting half, averaged over tasks) and its 95% stratified independent-bootstrap interval; ``ours`` and
-    ``other`` are (runs, tasks) with the tasks in the same order."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    with _seeded_bootstrap():
-        point, intervals = rly.get_interval_estimates({"pair": [ours, other]}, metrics.probability_of_improvement, reps=2000)
-    low, high = np.ravel(intervals["pair"])
-    return float(point["pair"]), float(low), float(high)
 
 
 def _grouped_finals(records: list[dict[str, Any]], variant: str = "default") -> dict[str, dict[tuple[str, int], list[float]]]:
@@ -295,34 +241,6 @@ def write_order(records: list[dict[str, Any]], out: Path) -> None:
             f"{names(entry['paper'])} | {rank} | {entry['kendall_tau']:.2f} |"
         )
     (out / "order.md").write_text("\n".join(lines) + "\n")
-
-
-def _run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path:
-    """A run's folder: the one its worker recorded (``folders[run_id]``), else ``<out>/runs/<run id>``."""
-    return (folders or {}).get(run_id, out / "runs" / run_id)
-
-
-def _train_log(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> Path | None:
-    """A run's stdout log (``train.log`` in its run folder), or None where the folder holds none."""
-    log = _run_folder(record["run_id"], out, folders) / "train.log"
-    return log if log.is_file() else None
-
-
-def update_summary(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> dict[str, Any] | None:
-    """What a run's updates did (``sb3-softcon diagnostics --summary`` of its ``train.log``), or None where its folder
-    holds no log or the log no update of ours."""
-    from sb3_softconstraint.tools.diagnostics import summarise
-
-    log = _train_log(record, out, folders)
-    summary = summarise(log) if log is not None else None
-    return summary if summary and summary["updates"] else None
-
-
-def evaluations_path(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> tuple[RunSpec, Path]:
-    """A run record's spec and where the zoo wrote its periodic evaluations (``evaluations.npz``) inside its run
-    folder."""
-    spec = RunSpec(record["algo"], record["env"], record["seed"], record["budget"], record["variant"])
-    return spec, zoo_run_folder(_run_folder(spec.run_id, out, folders), spec) / "evaluations.npz"
 
 
 def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
@@ -537,7 +455,7 @@ def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, 
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
             continue
-        log = _train_log(record, out, folders)
+        log = train_log(record, out, folders)
         updates = read_updates(log) if log else []
         if not updates:
             continue
@@ -591,8 +509,6 @@ def report(args: argparse.Namespace) -> None:
     read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there). ``--seeds`` keeps only the runs of
     those seeds and ``--into`` writes the report to another folder (the runs are still read from ``--out``): a
     snapshot over a fixed set of seeds, e.g. a balanced one while further seeds train."""
-    from sb3_softconstraint.tools.benchmark.ablations import write_ablations  # it builds on this module's helpers
-
     out = Path(args.out)
     storage = getattr(args, "storage", None)
     if storage:
@@ -610,7 +526,7 @@ def report(args: argparse.Namespace) -> None:
                 f"no finished run has seed {' or '.join(map(str, seeds))}; the finished runs have seeds "
                 f"{', '.join(map(str, found))}: pass some of those to --seeds"
             )
-    folders = {record["run_id"]: _run_folder(record["run_id"], out, folders) for record in records}
+    folders = {record["run_id"]: run_folder(record["run_id"], out, folders) for record in records}
     out = Path(getattr(args, "into", None) or out)
     out.mkdir(parents=True, exist_ok=True)
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
