@@ -36,5 +36,5 @@ sb3-softcon quickstart --env Hopper-v5 --timesteps 2048 --n-envs 1 --eval-episod
 test -f quickstart/summary.json
 sb3-softcon train --algo softcon --env Hopper-v5 -n 2048 -f logs --eval-freq -1
 sb3-softcon enjoy --algo softcon --env Hopper-v5 -f logs --no-render -n 300
-python -m sb3_softconstraint.train --algo ppo --env Hopper-v5 -n 2048 -f logs --eval-freq -1
+python -m sb3_softconstraint.zoo.train --algo ppo --env Hopper-v5 -n 2048 -f logs --eval-freq -1
 echo "wheel smoke: passed"

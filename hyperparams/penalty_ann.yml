@@ -1,5 +1,5 @@
 # AnnealedMMDPenaltyTRPO (Table 1's Penalty + Ann.): lambda annealed towards 0 on the paper's sparse tasks (Sec. 5.1).
-# Used by `python -m sb3_softconstraint.train --algo penalty_ann --env <id>`.
+# Used by `sb3-softcon train --algo penalty_ann --env <id>`.
 # Shared: rl-zoo3's TRPO MuJoCo settings (its v4 entries; v5 ids would fall back to `default`) with the
 # paper's network (Sec. 5.1: two hidden layers of 300 and 400 units, tanh) for the policy and the critic.
 common: &common

@@ -5,7 +5,7 @@
     sb3-softcon benchmark run --envs Hopper-v5 --seeds 0 1 2 --out results/hopper
     sb3-softcon <command> --help
 
-Each command is also ``python -m sb3_softconstraint.<module>`` (e.g. ``python -m sb3_softconstraint.train``).
+Each command is also ``python -m`` its module of :data:`COMMANDS` (e.g. ``python -m sb3_softconstraint.zoo.train``).
 """
 
 import importlib

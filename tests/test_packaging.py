@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from setuptools import find_packages
 
 from sb3_softconstraint import Demonstrations, shipped
@@ -113,17 +114,34 @@ def test_unknown_handles_say_what_is_shipped(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------------------------------- command line
-def test_every_command_has_a_main_and_the_old_module_paths_still_run():
+def test_every_command_has_a_main():
     for module, _ in COMMANDS.values():
         assert callable(importlib.import_module(module).main)
-    for old in ("train", "enjoy", "record_video", "plots", "benchmark", "experts", "diagnostics", "throughput"):
-        assert callable(importlib.import_module(f"sb3_softconstraint.{old}").main)
-    assert callable(importlib.import_module("sb3_softconstraint.envs.calibrate").main)
-    # the shipped Ant demonstrator pickles its features extractor under the old module path
-    from sb3_softconstraint.common.policies import ObservationPrefix
-    from sb3_softconstraint.experts import ObservationPrefix as old_name
 
-    assert old_name is ObservationPrefix
+
+def test_the_package_root_holds_the_library_and_no_compatibility_module():
+    modules = {path.stem for path in (REPO / "sb3_softconstraint").glob("*.py")}
+    assert modules == {"__init__", "cli", "paper", "shipped", "softcon"}
+
+
+@pytest.mark.parametrize("name", ["imperfect", "expert"])
+def test_the_shipped_ant_policies_load_and_read_the_observation_prefix(name):
+    """The Ant-v5 demonstrators were trained by ``experts`` run as a script: their features extractor is pickled by
+    value, so they load under any module layout of this package, and still read the first 27 entries only."""
+    from sb3_softconstraint.tools.experts import load_demo_policy
+
+    try:
+        model, _ = load_demo_policy(shipped.data_dir("demos") / "Ant-v5", shipped.manifest("Ant-v5"), name)
+    except FileNotFoundError as error:
+        pytest.skip(f"no demonstrator policy (an installed wheel ships the demos only): {error}")
+    extractor = model.policy.features_extractor
+    assert type(extractor).__name__ == "ObservationPrefix" and extractor.features_dim == 27
+    observations = torch.randn(3, 105)
+    changed = observations.clone()
+    changed[:, 27:] += 10.0
+    torch.testing.assert_close(model.policy.extract_features(changed), observations[:, :27])
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("sb3_softconstraint.experts")
 
 
 def test_cli_usage_and_unknown_commands(capsys):

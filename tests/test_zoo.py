@@ -1,6 +1,6 @@
 """rl-zoo3 through our launchers: training, every shipped config, enjoy, ``-i``, Optuna (journal, SQLite), plots.
 
-Runs go through ``python -m sb3_softconstraint.<launcher>`` in subprocesses from the repository root (the
+Runs go through ``python -m sb3_softconstraint.zoo.<launcher>`` in subprocesses from the repository root (the
 ymls' demo paths are relative to it), on budgets of a few rollouts of 64 steps with a 16-unit network.
 """
 
@@ -60,11 +60,11 @@ register()
 
 
 def zoo_together(*commands: Sequence[str], timeout: float = 600) -> list[str]:
-    """Run ``python -m sb3_softconstraint.<launcher> args...`` for each ``(launcher, *args)`` at the same time, from
+    """Run ``python -m sb3_softconstraint.zoo.<launcher> args...`` for each ``(launcher, *args)`` at the same time, from
     the repository root; their outputs (stdout and stderr), once all have succeeded."""
     processes = [
         subprocess.Popen(
-            [sys.executable, "-m", f"sb3_softconstraint.{launcher}", *args],
+            [sys.executable, "-m", f"sb3_softconstraint.zoo.{launcher}", *args],
             cwd=REPO,
             env={**os.environ, "MPLBACKEND": "Agg", "MUJOCO_GL": "egl"},
             stdout=subprocess.PIPE,
@@ -84,7 +84,7 @@ def zoo_together(*commands: Sequence[str], timeout: float = 600) -> list[str]:
 
 
 def zoo(launcher: str, *args: str) -> str:
-    """Run ``python -m sb3_softconstraint.<launcher> args`` from the repository root; its stdout and stderr."""
+    """Run ``python -m sb3_softconstraint.zoo.<launcher> args`` from the repository root; its stdout and stderr."""
     return zoo_together((launcher, *args))[0]
 
 

@@ -5,7 +5,7 @@
 
 writes ``trials.csv`` (state, final value, each intermediate evaluation, sampled parameters), ``best.json`` (the
 best complete trial: sampled and constructor parameters) and ``best_params.txt`` (``key:value`` words for
-``python -m sb3_softconstraint.benchmark run --params``; the converted values, which the zoo would build).
+``sb3-softcon benchmark run --params``; the converted values, which the zoo would build).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ dense return (Table 1's footnote). :class:`SparseReward` guarantees this by alwa
 dense episode return (``info["episode"]["r"]``, ``monitor.csv``), SB3's ``_wrap_env`` and ``make_vec_env`` detect it,
 and the sparse episode return is added beside it as ``info["episode"]["sparse_r"]``.
 
-Settings (thresholds are the module constants below, chosen with :mod:`sb3_softconstraint.envs.calibrate`):
+Settings (thresholds are the module constants below, chosen with :mod:`sb3_softconstraint.tools.calibrate`):
 
 * **S1** MountainCarContinuous-v0: +1 on the step the car reaches the goal (the task's own termination), else 0.
 * **S2** Hopper-v5, Walker2d-v5, HalfCheetah-v5, Ant-v5: +1 each time the torso's x coordinate has advanced a

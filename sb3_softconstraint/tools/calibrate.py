@@ -5,7 +5,7 @@ One task per call; each call merges its entry into the output JSON, so the tasks
 
     sb3-softcon calibrate --env Hopper-v5 --ppo-timesteps 50000 --out demos/calibration.json
 
-PPO uses the same rl-zoo3 hyperparameters as the experts (:data:`sb3_softconstraint.experts.EXPERT_HYPERPARAMS`),
+PPO uses the same rl-zoo3 hyperparameters as the experts (:data:`sb3_softconstraint.tools.experts.EXPERT_HYPERPARAMS`),
 trained on ``make_sparse_vec_env`` with VecNormalize; its final policy is evaluated deterministically.
 """
 

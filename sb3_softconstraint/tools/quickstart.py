@@ -1,6 +1,6 @@
 """Train SoftConstraintTRPO on one of the paper's sparse tasks with its shipped imperfect demo.
 
-    sb3-softcon quickstart --env InvertedDoublePendulum-v5 --timesteps 20000   # or: python -m sb3_softconstraint
+    sb3-softcon quickstart --env InvertedDoublePendulum-v5 --timesteps 20000
 
 Writes the SB3 logs (``progress.csv``: mmd2, tolerance, step case, ... every update), the model and its
 VecNormalize statistics under ``--log-dir``, then prints the final policy's dense return.
