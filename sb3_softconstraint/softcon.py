@@ -51,41 +51,15 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
     advantages are computed) and GAE. Features are [observation through the live VecNormalize
     statistics, clipped or one-hot action], standardised by the demos' statistics.
 
-    :param tolerance: d_0, read as ``tolerance_scale`` says. With ``"demos"`` (default) a fraction of the MMD^2
-        reference of the demos alone (see ``tolerance_scale``); with ``"initial"`` a fraction of the MMD^2 of the
-        first batch (that of the untrained policy); with ``"absolute"`` the raw MMD^2 value of the paper's eq.
-        final_objective (the paper uses 1e-3 on its own, unreported, MMD scale). A relative d_0 is floored at the
-        estimator's noise level K (1/n + 1/m) (K kernels, n batch and m demo pairs) with a warning, so that a
-        reference <= 0 (a behaviour-cloned or warm-started first batch, a kernel far narrower than the demos'
-        spacing) cannot give d_0 <= 0. The default 0.04 gives d_0 = 0.050 on Hopper-v5 and 0.052 on
-        HalfCheetah-v5 with the demos' bandwidth; it was chosen against 0.01 and 0.1 on those two tasks (the paired
-        comparisons of docs/report/phase1.md)
+    :param tolerance: d_0, the first tolerance on MMD^2, read as ``tolerance_scale`` says; a relative d_0 is floored at
+        the estimator's noise level K (1/n + 1/m) with a warning. Default 0.04 (:doc:`/modules/softcon`, *The defaults*)
     :param tolerance_growth: epsilon of the annealing d_{k+1} = d_k (1 + epsilon), per update
-    :param tolerance_scale: ``"demos"`` (default), ``"initial"`` or ``"absolute"``, how ``tolerance`` is read.
-        Relative scales exist because MMD^2 values depend on the task, the features and the bandwidth: on Hopper
-        a fresh batch of the demonstrator itself scores 2e-3..6e-3 against its own one-trajectory demo, above the
-        paper's 1e-3, while a random policy scores ~0.14. ``"demos"``: a fraction of the MMD^2 that a batch
-        distributed exactly like the demos but out of the kernel's reach would score, 2 mean_{i != j} k(y_i, y_j)
-        over the standardised demo features (at most 1,000, a fixed subset of larger demos; the diagonal included
-        for the biased estimator), computed at the first update: no first batch enters it, so with
-        ``bandwidth="demos"`` (or a given sigma) d_0 is the same for every seed. With the demos' median bandwidth
-        the typical pair sits at distance sigma, so the reference stays near 2 exp(-1/2) ~ 1.2 on any task:
-        measured 1.24 on the shipped Hopper-v5 demo and 1.30 on HalfCheetah-v5's
-        (``results/demo_references/measure.py``). ``"initial"`` (the default before Phase 1): a fraction of the
-        untrained policy's first-batch MMD^2, which varies with the seed (HalfCheetah-v5 200k pilot: 1.13, 0.33,
-        0.16; with the pooled bandwidth, seeds 0-2: 0.41, 0.42, 0.41 on Hopper and 0.74, 0.73, 0.60 on
-        HalfCheetah). The MMD^2 between two halves of the demos is no scale: random halves score ~0 (noise), a
-        one-trajectory demo's first and second halves 0.16 on Hopper and 4e-4 on HalfCheetah
-    :param no_reward_step: the step of a batch without any reward (case ``"no_reward"``, g = 0).
-        ``"recovery"`` (default): the recovery step, natural-gradient descent on MMD^2 to the edge of the trust
-        region, whether the constraint is violated or not. ``"none"``: keep theta_k (the line search is not run,
-        ``train/is_line_search_success`` is not logged). ``"constrained"``: the linearised problem with g = 0,
-        through the same closed form (:func:`~sb3_softconstraint.common.trust_region.trust_region_step` at q = r
-        = 0): with c <= 0 the step x = 0 is optimal and theta_k is kept; with 0 < c <= sqrt(2 delta s) the
-        smallest-KL step onto the linearised constraint, x = -(c / s) H^-1 b (b.x = -c, KL c^2 / (2 s)), taken
-        with the line search of a constrained step; with c > sqrt(2 delta s) no point of the trust region
-        satisfies it, and the step is the recovery step; with b ~ 0 (s round-off) no step can change MMD^2 and
-        theta_k is kept
+    :param tolerance_scale: what ``tolerance`` multiplies: ``"demos"`` (default) the MMD^2 that a batch like the demos
+        but out of the kernel's reach would score, 2 mean_{i != j} k(y_i, y_j) over the demo features, the same for
+        every seed; ``"initial"`` the first batch's MMD^2; ``"absolute"`` 1, the paper's raw d_0 (eq. final_objective)
+    :param no_reward_step: the step of a batch without any reward (case ``"no_reward"``, g = 0): ``"recovery"``
+        (default) the recovery step, ``"none"`` keep theta_k, ``"constrained"`` the linearised problem with g = 0
+        through the same closed form (:doc:`/modules/softcon`, *The defaults*)
     """
 
     def __init__(
@@ -212,7 +186,7 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             return proposal
 
         # The dual's solution x = (v - nu w) / lambda (paper eq. solution), or TRPO's step where the
-        # constraint does not bind. CPO's line-search rule (DESIGN §3, see line_search_accepts): KL <= delta,
+        # constraint does not bind. CPO's line-search rule (docs/modules/softcon.md, step 5; line_search_accepts): KL <= delta,
         # predicted MMD^2 change <= max(-c, 0), and a reward gain only while the constraint holds (c <= 0);
         # while it is violated the linearised optimum may lower the reward surrogate.
         accept = partial(line_search_accepts, step.case, c=violation, delta=delta)

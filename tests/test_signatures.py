@@ -2,6 +2,7 @@
 
 import inspect
 import io
+import re
 
 import docutils.core
 import docutils.nodes
@@ -85,7 +86,7 @@ def _literal_role(name, rawtext, text, lineno, inliner, options=None, content=No
 @pytest.mark.parametrize("cls", PUBLIC_CLASSES, ids=lambda cls: cls.__name__)
 def test_docstring_is_valid_restructuredtext(cls):
     # Sphinx's cross-reference roles, which plain docutils does not know, as literals.
-    for role in ("class", "meth", "func", "data", "mod", "attr"):
+    for role in ("class", "meth", "func", "data", "mod", "attr", "doc"):
         docutils.parsers.rst.roles.register_local_role(role, _literal_role)
     warnings = io.StringIO()
     docutils.core.publish_doctree(
@@ -205,3 +206,48 @@ def test_document_parameters_completes_and_checks_the_docstring():
 
     with pytest.raises(TypeError, match="gone"):
         document_parameters(Stale)
+
+
+def param_entries(doc: str) -> dict[str, list[str]]:
+    """The ``:param name:`` entries of a docstring, each with its indented continuation lines, by name."""
+    entries: dict[str, list[str]] = {}
+    current = None
+    for line in inspect.cleandoc(doc).splitlines():
+        if line.startswith(":param "):
+            current = line.split(":")[1].split()[-1]
+            entries[current] = [line]
+        elif current and line.startswith(" ") and line.strip():
+            entries[current].append(line)
+        else:
+            current = None
+    return entries
+
+
+#: what a ``:param:`` entry says at most: what the parameter is, its unit and default, where the evidence lives
+MAX_PARAM_LINES = 5
+
+
+@pytest.mark.parametrize("cls", PUBLIC_CLASSES, ids=lambda cls: cls.__name__)
+def test_param_entries_are_short_and_quote_no_measurement(cls):
+    """Why a default was chosen and the measurements behind it belong on the docs page the entry links to."""
+    entries = param_entries(cls.__doc__ or "")
+    assert entries or not constructor_parameters(cls), f"{cls.__name__} documents no parameter"
+    long = {name: len(lines) for name, lines in entries.items() if len(lines) > MAX_PARAM_LINES}
+    assert not long, f"{cls.__name__}: :param: entries longer than {MAX_PARAM_LINES} lines: {long}"
+    quoting = [name for name, lines in entries.items() if re.search(r"results/|measured|\bPhase \d", " ".join(lines))]
+    assert not quoting, f"{cls.__name__}: :param: entries quoting measurements or results folders: {quoting}"
+
+
+def test_param_entries_are_read_with_their_continuation_lines():
+    doc = """
+    Summary.
+
+    :param a: one
+        two
+        three
+    :param b: one
+
+    :return: not a parameter
+        still not
+    """
+    assert {name: len(lines) for name, lines in param_entries(doc).items()} == {"a": 3, "b": 1}

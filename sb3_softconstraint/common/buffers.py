@@ -1,8 +1,8 @@
 """Rollout buffer that carries a per-step cost beside the reward.
 
-The cost of a demo-guided update (twice the MMD witness, DESIGN §3) is only known once the whole
-batch is in, so it is written after collection with :meth:`CostRolloutBuffer.set_costs`, and its
-returns and GAE advantages are computed the same way SB3 computes them for the reward.
+The cost of a demo-guided update (twice the MMD witness, :doc:`/modules/softcon`, *An update*, step 3) is only
+known once the whole batch is in, so it is written after collection with :meth:`CostRolloutBuffer.set_costs`, and
+its returns and GAE advantages are computed the same way SB3 computes them for the reward.
 """
 
 from collections.abc import Generator

@@ -17,16 +17,13 @@ SHARED_PARAMETERS: dict[str, str] = {
     "policy": "the policy model (MlpPolicy, CnnPolicy, ...); the paper uses "
     "``policy_kwargs=dict(net_arch=[300, 400], activation_fn=th.nn.Tanh)`` (the default is SB3's 64x64)",
     "env": "the environment to learn from (if registered in Gymnasium, can be str)",
-    "demos": "the demonstrations: anything :meth:`Demonstrations.load() <sb3_softconstraint.Demonstrations.load>` "
-    'accepts: a shipped demo\'s handle (``"Hopper-v5"``, ``"Hopper-v5/expert"``), a path to an ``.npz``, a dict of '
-    'arrays, a list of trajectories, ``"minari:<dataset-id>"`` or a :class:`~sb3_softconstraint.Demonstrations`. '
-    "Only a reference (the handle or path) is saved with the model; re-attach with ``load(path, env=env, demos=...)`` "
-    "or :meth:`set_demos`. May be None when the model is only loaded to predict.",
-    "demo_features": "optional feature map ``f(obs, acts) -> (n, d) tensor`` replacing x = [s, a] for the agent's "
-    "and the demos' pairs alike (then standardised by the demos' statistics): ``obs`` are the (VecNormalize'd) "
-    "observations as float tensors on the model's device (images unscaled), ``acts`` the executed actions (Box: "
-    "clipped to the bounds; Discrete: indices). Needed for image observations, whose raw pixels are meaningless "
-    "features; useful to compare a chosen state subset. None: x = [flat s, clipped or one-hot a]",
+    "demos": 'the demonstrations: a shipped demo\'s handle (``"Hopper-v5"``, ``"Hopper-v5/expert"``), an ``.npz`` path, '
+    '``"minari:<dataset-id>"`` or anything else :meth:`Demonstrations.load() <sb3_softconstraint.Demonstrations.load>` '
+    "accepts. Only the reference is saved with the model: re-attach with ``load(path, env=env, demos=...)`` or "
+    ":meth:`set_demos`. None: a model loaded only to predict",
+    "demo_features": "optional map ``f(obs, acts) -> (n, d)`` tensor replacing the features x = [s, a] of the agent's and the "
+    "demos' pairs (then standardised by the demos' statistics); needed for image observations "
+    "(:doc:`/modules/softcon`, *An update*, step 1). None (default): x = [flat s, clipped or one-hot a]",
     "learning_rate": "learning rate of the value critic (and of the MMD methods' cost critic unless "
     "``cost_learning_rate`` is set), a float or a schedule of the remaining progress (from 1 to 0)",
     "n_steps": "steps per environment per update (batch = n_steps * n_envs)",
@@ -48,36 +45,25 @@ SHARED_PARAMETERS: dict[str, str] = {
     "fvp_sub_sampling": "compute the Fisher-vector products of the conjugate gradient on every k-th pair of the "
     "(sub-sampled) batch, as the original TRPO code and OpenAI baselines do: about k times cheaper solves, the "
     "gradients g and b, the step's size and the line search's KL still on every pair. 1 (default): all pairs",
-    "bandwidth": "sigma of the Gaussian kernel on the standardised features, a float or a list of floats (sum of "
-    'kernels). ``"demos"`` (default): the median heuristic on the standardised demo features alone (at most 1,000 '
-    "pairs, a fixed subset of larger demos), computed at the first update (the demos go through the live "
-    "VecNormalize statistics) and then fixed: the same sigma for every seed, up to the VecNormalize statistics, which "
-    "the standardisation by the demos' own statistics mostly cancels. None: the median heuristic on the first "
-    "update's pooled features (first batch and demos), then fixed; it varies with the seed through the first batch "
-    "(HalfCheetah-v5: 23-25 against the demos' 7.0). The default was None until the paired comparisons of "
-    "docs/report/phase1.md chose the demos' median, with ``tolerance_scale='demos'``, on Hopper-v5 and HalfCheetah-v5",
+    "bandwidth": "sigma of the Gaussian kernel on the standardised features, a float or a list of floats (a sum of "
+    'kernels). ``"demos"`` (default): the median heuristic on the demo features, at the first update, then fixed; '
+    "None: the same on the first batch pooled with the demos (:doc:`/modules/softcon`, *The defaults*)",
     "mmd_estimator": '``"unbiased"`` (default) or ``"biased"`` estimator of MMD^2',
     "mmd_max_demo_samples": "at most this many demo pairs (resampled every update) enter MMD^2 and the witness; None for all",
     "mmd_max_batch_samples": "at most this many batch pairs enter MMD^2 and the witness (the cost is still evaluated "
     "at every pair); None for all",
-    "cost_gamma": "discount factor of the cost returns. 0.99 with ``cost_gae_lambda=0.95`` is the default because b.x "
-    "predicted the realised MMD^2 change better than with (1, 1) on sparse MountainCarContinuous (2 seeds x 15 updates; "
-    "regression slope 0.6 against 0.4, sign agreement 0.83 against 0.50; results/cost_prediction)",
+    "cost_gamma": "discount factor of the cost returns, 0.99 by default (why: :doc:`/guide/departures`)",
     "cost_gae_lambda": "GAE lambda of the cost advantages (see ``cost_gamma``)",
     "cost_truncation_bootstrap": "add ``cost_gamma * V_c(terminal observation)`` to the cost of a step where a time "
     "limit cut the episode, as SB3 does for the reward; False (default): a truncation ends the cost returns as a "
-    "termination. The measured difference was within noise on the one task measured (results/cost_prediction)",
+    "termination does (:doc:`/guide/departures`)",
     "cost_critic_net_arch": "hidden layers of the cost critic (with the policy's activation); None: the policy's "
     "value network layout. Small by default: the witness is a smooth function and the cost-critic fit runs every "
     "update beside the value fit",
     "cost_learning_rate": "Adam learning rate of the cost critic; None: ``learning_rate``",
-    "center_cost": "subtract the batch mean from the per-step cost 2 f(x_t). MMD^2 compares the *normalised* "
-    "distribution of the batch's pairs with the demos'; its gradient is the return gradient of the centred cost "
-    "divided by the mean episode length, so centring is what makes episode length neutral. With the raw witness "
-    "every step carries the batch's mean cost, whose sign depends on the task (+0.46 on sparse Hopper's first batch, "
-    "-0.23 on InvertedDoublePendulum's): ending episodes early looks like progress on one and surviving on the "
-    "other. On Hopper the recovery steps shortened episodes from 18 to 9 steps while MMD^2 rose "
-    "(results/analysis_hopper_termination). False: the raw witness",
+    "center_cost": "subtract the batch mean from the per-step cost 2 f(x_t): MMD^2's policy gradient is that of "
+    "the centred cost, which is neutral to episode length (:doc:`/modules/softcon`, *An update*, step 3). "
+    "False: the raw witness",
     "stats_window_size": "episodes averaged in the rollout logs",
     "tensorboard_log": "tensorboard log folder (None: no tensorboard)",
     "policy_kwargs": "extra arguments of the policy",
