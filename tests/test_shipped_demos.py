@@ -11,9 +11,9 @@ across CPUs, and most tasks are chaotic: a last-bit difference grows into anothe
 - only where :func:`~sb3_softconstraint.common.versions.cpu_model` equals the manifest's ``recorded_on_cpu`` and the
   installed versions are the manifest's: the bit-exact replay of each file's first episode.
 
-Every replay of a MuJoCo task also needs the MuJoCo version that recorded it (another version steps differently:
-under 4.1, Ant's imperfect episode ran 1000 steps instead of 608); under another one those tests skip and say why,
-while the files' contents are checked under any version.
+The installed versions include MuJoCo's: another MuJoCo steps differently enough that a whole episode drifts (under
+4.1, Ant's imperfect episode ran 1000 steps instead of 608), while the first :data:`REPLAY_STEPS` steps stay within
+the tolerances (every episode of every shipped file under MuJoCo 4.2.0 too).
 
 The demonstrator policies are in the checkout and the sdist, not in the wheel: the replay tests skip without them.
 """
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import re
-from importlib import metadata
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -71,21 +70,7 @@ def _folder(env_id: str) -> Path:
     return data_dir("demos") / env_id
 
 
-def replay_version_mismatch(env_id: str, installed: str | None = None) -> str | None:
-    """Why the policies of ``env_id`` cannot replay its files here, or None: a MuJoCo task recorded under another
-    MuJoCo version than ``installed`` (default: the installed one)."""
-    if "mujoco" not in str(gym.spec(env_id).entry_point):
-        return None
-    recorded, installed = manifest(env_id)["versions"]["mujoco"], installed or metadata.version("mujoco")
-    if recorded == installed:
-        return None
-    return f"{env_id} was recorded under MuJoCo {recorded}, which this replay needs; this is MuJoCo {installed}"
-
-
 def _policy_or_skip(env_id: str, name: str) -> Any:
-    mismatch = replay_version_mismatch(env_id)
-    if mismatch:
-        pytest.skip(mismatch)
     try:
         return load_demo_policy(_folder(env_id), manifest(env_id), name)
     except FileNotFoundError as error:
@@ -271,13 +256,6 @@ def test_record_writes_cpu_and_digests_and_stamp_checks_them(tmp_path: Path) -> 
     unstamped["versions"] = {**unstamped["versions"], "mujoco": "0.0"}
     (out / "manifest.json").write_text(json.dumps(unstamped))
     assert _stamp(out)["recorded_on_cpu"] is None
-
-
-def test_replays_need_the_recorded_mujoco_for_mujoco_tasks_only() -> None:
-    recorded = manifest("Hopper-v5")["versions"]["mujoco"]
-    assert replay_version_mismatch("Hopper-v5", recorded) is None
-    assert "recorded under MuJoCo" in replay_version_mismatch("Hopper-v5", "99.0.0")
-    assert replay_version_mismatch("MountainCarContinuous-v0", "99.0.0") is None  # no MuJoCo in it
 
 
 def test_cpu_model_reads_the_float_kernel_flags() -> None:
