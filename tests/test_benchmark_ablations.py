@@ -12,7 +12,8 @@ from helpers import pair_count
 from sb3_softconstraint import Demonstrations
 from sb3_softconstraint.tools.benchmark.ablations import preset_setting, write_ablations
 from sb3_softconstraint.tools.benchmark.report import report
-from sb3_softconstraint.tools.benchmark.run import RunSpec, build_specs, zoo_run_folder
+from sb3_softconstraint.tools.benchmark.run import build_specs
+from sb3_softconstraint.tools.benchmark.spec import RunSpec, zoo_run_folder
 
 
 def _record(algo, seed, final, variant, env="HalfCheetah-v5", budget=1000):

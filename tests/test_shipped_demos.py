@@ -11,6 +11,10 @@ across CPUs, and most tasks are chaotic: a last-bit difference grows into anothe
 - only where :func:`~sb3_softconstraint.common.versions.cpu_model` equals the manifest's ``recorded_on_cpu`` and the
   installed versions are the manifest's: the bit-exact replay of each file's first episode.
 
+The installed versions include MuJoCo's: another MuJoCo steps differently enough that a whole episode drifts (under
+4.1, Ant's imperfect episode ran 1000 steps instead of 608), while the first :data:`REPLAY_STEPS` steps stay within
+the tolerances (every episode of every shipped file under MuJoCo 4.2.0 too).
+
 The demonstrator policies are in the checkout and the sdist, not in the wheel: the replay tests skip without them.
 """
 

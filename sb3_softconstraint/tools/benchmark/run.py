@@ -20,10 +20,10 @@ from typing import Any
 from sb3_softconstraint.shipped import shipped_demos
 from sb3_softconstraint.tools.benchmark.execution import write_atomically
 from sb3_softconstraint.tools.benchmark.grid import Grid, storage_url
-from sb3_softconstraint.tools.benchmark.spec import RunSpec, zoo_run_folder
+from sb3_softconstraint.tools.benchmark.spec import RunSpec
 from sb3_softconstraint.tools.benchmark.worker import StartWindow, work
 
-__all__ = ["RunSpec", "build_specs", "derived_demos", "run", "zoo_run_folder"]  # the last read here by report.py
+__all__ = ["build_specs", "derived_demos", "run"]
 
 
 # ---------------------------------------------------------------------------- presets
