@@ -70,24 +70,30 @@ def measure(env_id: str, timesteps: int, seed: int) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", required=True)
+    parser.add_argument("--envs", nargs="+", default=[])
     parser.add_argument("--timesteps", type=int, default=61_440)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("results/b_noise"))
+    parser.add_argument("--table-only", action="store_true", help="rewrite table.md from summary.json")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     summary_path = args.out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    for env_id in args.envs:
+    for env_id in [] if args.table_only else args.envs:
         result = measure(env_id, args.timesteps, args.seed)
         summary[env_id] = result
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        write_table(summary, args.out)
         print(env_id, {key: value for key, value in result.items() if key != "updates_detail"}, flush=True)
+    write_table(summary, args.out)
+
+
+def write_table(summary: dict, out: Path) -> None:
     lines = ["| task | updates | signal b'H^-1 b | noise per half | expected slope from noise |", "|---|---|---|---|---|"]
     for env_id, result in sorted(summary.items()):
         lines.append(f"| {env_id} | {result['updates']} | {result['signal']:.3g} | {result['noise_per_half']:.3g} | "
                      f"{result['expected_slope']:.2f} |")  # fmt: skip
-    (args.out / "table.md").write_text("\n".join(lines) + "\n")
+    (out / "table.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
