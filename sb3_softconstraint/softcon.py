@@ -6,6 +6,7 @@ from functools import partial
 from typing import Any, TypeVar
 
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
@@ -16,7 +17,6 @@ from sb3_softconstraint.common.guided import (
     LinearisedProblem,
     StepProposal,
     fixed_demo_subset,
-    mean_sparse_return,
     release_threshold,
 )
 from sb3_softconstraint.common.mmd import mean_kernel
@@ -31,6 +31,8 @@ NO_REWARD_STEPS = ("recovery", "none", "constrained")
 #: what ``tolerance_growth`` is counted per: an update (paper eq. 4) or an environment step
 GROWTH_UNITS = ("update", "step")
 AGENT_ACTIONS = ("sampled", "mean")
+#: d_k never exceeds this many times the number of kernels (MMD^2 <= 2 per kernel: such a d_k binds nothing)
+TOLERANCE_CAP = 4.0
 
 
 @document_parameters
@@ -192,7 +194,9 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
             _init_setup_model=_init_setup_model,
         )
         if self.demos is not None:  # "demos" needs shipped demonstrations: say so now, not after the first update
-            release_threshold(release_return, self._resolve_demos())
+            self._resolve_demos()
+        if agent_actions == "mean" and not isinstance(self.action_space, spaces.Box):
+            raise ValueError("agent_actions='mean' needs Box actions: the mode of a Discrete policy has no gradient")
 
     def _choose_step(self, problem: LinearisedProblem, mmd2_now: float) -> StepProposal:
         if self.current_tolerance_ is None:
@@ -326,15 +330,15 @@ class SoftConstraintTRPO(DemoGuidedTRPO):
         # Soft constraint: the tolerance grows every update (paper eq. 4), or by epsilon per environment step.
         assert self.current_tolerance_ is not None
         steps = self.n_steps * self.env.num_envs if self.tolerance_growth_unit == "step" else 1
-        self.current_tolerance_ *= (1.0 + self.tolerance_growth) ** steps
-        threshold = release_threshold(self.release_return, self._resolve_demos())
-        if threshold is not None:
-            sparse_return = mean_sparse_return(self.ep_info_buffer)
-            released = sparse_return is not None and sparse_return >= threshold
-            # Once the agent does better than the demonstrations on its own reward, they stop binding.
-            if released:
-                self.current_tolerance_ *= 2.0
-            self.logger.record("train/released", float(released))
+        try:
+            self.current_tolerance_ *= (1.0 + self.tolerance_growth) ** steps
+        except OverflowError:
+            self.current_tolerance_ = float("inf")
+        # Once the agent does better than the demonstrations on its own reward, they stop binding.
+        if self._released():
+            self.current_tolerance_ *= 2.0
+        # MMD^2 <= 2 K for K Gaussian kernels: beyond that d_k binds nothing, and a finite d_k keeps c finite.
+        self.current_tolerance_ = min(self.current_tolerance_, TOLERANCE_CAP * len(self.kernel_bandwidth_))
 
     def learn(
         self: SelfSoftConstraintTRPO,

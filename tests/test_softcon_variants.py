@@ -53,6 +53,8 @@ def test_reweighted_mmd2_matches_explicit_sums_and_is_mmd2_at_uniform_weights(un
     assert reweighted(th.tensor(5 * w)) == pytest.approx(reweighted(th.tensor(w)), rel=1e-12)
     with pytest.raises(ValueError, match="non-negative"):
         reweighted(th.tensor(-w))
+    if unbiased:  # every weight on one pair: no two pairs to compare
+        assert reweighted(th.eye(30)[0].double()) == float("inf")
 
 
 def test_growth_per_step_compounds_over_the_steps_of_each_update(pendulum_demos, tmp_path):
@@ -67,27 +69,46 @@ def test_growth_per_step_compounds_over_the_steps_of_each_update(pendulum_demos,
     np.testing.assert_allclose(logged, [d0 * (1 + eps) ** (256 * i) for i in range(k)], rtol=1e-9)
 
 
-def _episodes(*sparse_returns: float) -> deque:
-    return deque({"r": 0.0, "l": 10, "t": 0.0, "sparse_r": value} for value in sparse_returns)
+def _episodes(*sparse_returns: float, window: int = 4) -> deque:
+    """A full ``ep_info_buffer`` of ``window`` episodes, the last ones with these sparse returns."""
+    values = [*[0.0] * (window - len(sparse_returns)), *sparse_returns]
+    return deque(({"r": 0.0, "l": 10, "t": 0.0, "sparse_r": value} for value in values), maxlen=window)
 
 
-def test_the_tolerance_doubles_each_update_once_the_sparse_return_passes_release_return(pendulum_demos, tmp_path):
+def test_the_tolerance_doubles_each_update_once_a_full_window_passes_release_return(pendulum_demos, tmp_path):
     model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance=0.1, tolerance_scale="absolute",
-                               tolerance_growth=0.01, release_return=5.0, **TINY)  # fmt: skip
+                               tolerance_growth=0.01, release_return=5.0, stats_window_size=4, **TINY)  # fmt: skip
     model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.kernel_bandwidth_ = [1.0]
     model.current_tolerance_ = 0.1
-    model.ep_info_buffer = deque()  # no episode yet
-    model._after_update()
+    model._after_update()  # no episode yet
     assert model.current_tolerance_ == pytest.approx(0.1 * 1.01, rel=1e-12)
-    model.ep_info_buffer = _episodes(4.0, 5.5)  # mean 4.75 < 5
+    model.ep_info_buffer = deque(list(_episodes(10.0, 10.0, 10.0, window=4))[1:], maxlen=4)  # 3 of 4: not yet
     model._after_update()
-    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**2, rel=1e-12)
+    model.ep_info_buffer = _episodes(4.0, 5.5, 5.0, 5.0)  # mean 4.875 < 5
+    model._after_update()
+    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**3, rel=1e-12)
     assert model.logger.name_to_value["train/released"] == 0.0
-    model.ep_info_buffer = _episodes(4.0, 6.0)  # mean 5 reaches it
+    model.ep_info_buffer = _episodes(4.0, 6.0, 5.0, 5.0)  # mean 5 reaches it
     model._after_update()
     model._after_update()
-    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**4 * 4, rel=1e-12)
+    assert model.current_tolerance_ == pytest.approx(0.1 * 1.01**5 * 4, rel=1e-12)
     assert model.logger.name_to_value["train/released"] == 1.0
+    for _ in range(40):  # MMD^2 <= 2 per kernel: d_k stops at 4 per kernel, finite
+        model._after_update()
+    assert model.current_tolerance_ == 4.0
+    model.ep_info_buffer = deque([{"r": 0.0, "l": 10, "t": 0.0}] * 4, maxlen=4)  # an env without SparseReward
+    with pytest.warns(UserWarning, match="no training episode has a sparse return"):
+        model._after_update()
+
+
+def test_a_growth_that_overflows_leaves_a_finite_tolerance(pendulum_demos, tmp_path):
+    model = SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, tolerance_growth=1.0,
+                               tolerance_growth_unit="step", **TINY)  # fmt: skip
+    csv_logged(model, tmp_path)
+    model.learn(128 * 3)  # 2^128 per update overflows a float at once
+    assert model.current_tolerance_ == 4.0 * len(model.kernel_bandwidth_)
+    assert [float(row["train/tolerance"]) for row in read_progress(tmp_path)][1:] == [4.0]
 
 
 def test_release_return_demos_reads_the_shipped_manifest_and_refuses_other_demos(pendulum_demos):
@@ -110,10 +131,10 @@ def test_penalty_release_halves_lambda_each_update_once_passed(pendulum_demos, t
     model = AnnealedMMDPenaltyTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, penalty_decay=0.9, release_return=2.0,
                                    **TINY)  # fmt: skip
     model.set_logger(configure(str(tmp_path), ["csv"]))
-    model.ep_info_buffer = _episodes(1.0)
+    model.ep_info_buffer = _episodes(1.0, window=100)
     model._after_update()
     assert model.penalty_at(3) == pytest.approx(0.9**3, rel=1e-12)
-    model.ep_info_buffer = _episodes(1.0, 3.0)
+    model.ep_info_buffer = _episodes(*[2.0] * 100, window=100)
     model._after_update()
     model._after_update()
     assert model.penalty_at(3) == pytest.approx(0.9**3 / 4, rel=1e-12)
@@ -136,9 +157,12 @@ def _perturb_actor(model, scale: float = 0.05) -> None:
                 param.add_(scale * th.randn(param.shape, generator=generator))
 
 
-def test_reweighted_change_is_the_windowed_ratio_weighted_mmd2_by_explicit_loops(pendulum_demos):
-    """Each pair weighted by the product of its episode's ratios over its last 1 / (1 - cost_gamma) = 10 steps."""
-    model = _checked_model(pendulum_demos)
+@pytest.mark.parametrize("cap", [None, 50])
+def test_reweighted_change_is_the_windowed_ratio_weighted_mmd2_by_explicit_loops(pendulum_demos, cap):
+    """Each pair weighted by the product of its episode's ratios over its last 1 / (1 - cost_gamma) = 10 steps;
+    with ``mmd_max_batch_samples`` only the subsample's pairs."""
+    model = _checked_model(pendulum_demos, mmd_max_batch_samples=cap)
+    index = model._guidance_sample[2]
     buffer = model.rollout_buffer
     obs, actions, starts = buffer.observations.copy(), buffer.actions.copy(), buffer.episode_starts.copy()
     agent_x, demo_x = (sample.double().numpy() for sample in model._guidance_sample[:2])
@@ -164,8 +188,10 @@ def test_reweighted_change_is_the_windowed_ratio_weighted_mmd2_by_explicit_loops
                 step -= 1
             weights[t, env] = math.exp(total)
     sigmas = list(model.kernel_bandwidth_)
-    expected = _weighted_mmd2(agent_x, demo_x, weights.reshape(-1), sigmas, True) - _weighted_mmd2(
-        agent_x, demo_x, np.ones(128), sigmas, True
+    weights = weights.reshape(-1) if index is None else weights.reshape(-1)[index.cpu().numpy()]
+    assert len(weights) == len(agent_x) == (cap or 128)
+    expected = _weighted_mmd2(agent_x, demo_x, weights, sigmas, True) - _weighted_mmd2(
+        agent_x, demo_x, np.ones(len(weights)), sigmas, True
     )
     assert abs(expected) > 1e-6
     assert change() == pytest.approx(expected, rel=1e-6)
@@ -289,3 +315,49 @@ def test_varying_features_leave_out_what_the_demos_hold_constant(pendulum_demos)
     assert len(ant_model._varying_dims()) == int((features.std(0) > 0).sum()) == 59
     with pytest.raises(ValueError, match="demo_features must be None, 'varying' or a callable"):
         SoftConstraintTRPO("MlpPolicy", "Pendulum-v1", demos=pendulum_demos, demo_features="constant", **TINY)
+
+
+def test_the_pathwise_term_is_the_gradient_of_mmd2_through_the_mean_actions(pendulum_demos, cartpole_demos):
+    """With the states held, the gradient of the pathwise cost equals autograd's gradient of the (biased) MMD^2 of the
+    pairs (s, mu_theta(s)) against the demos, through the mean actions only."""
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    from sb3_softconstraint.common.mmd import mmd2
+
+    model = _checked_model(pendulum_demos, agent_actions="mean", mmd_estimator="biased")
+    obs = obs_as_tensor(model.rollout_buffer.flat_view("observations"), model.device)
+    params = [param for name, param in model.policy.named_parameters() if "value" not in name]
+    pathwise = th.autograd.grad(model._pathwise_cost(obs), params, allow_unused=True)
+    mean, std = model._feature_standardiser
+    points = (model._features(obs, model.policy.get_distribution(obs).mode()) - mean) / std
+    direct = th.autograd.grad(mmd2(points, model._guidance_sample[1], model.kernel_bandwidth_, unbiased=False), params,
+                              allow_unused=True)  # fmt: skip
+    flat = [th.cat([g.flatten() for g in grads if g is not None]) for grads in (pathwise, direct)]
+    assert flat[1].norm() > 0 and (flat[0] - flat[1]).norm() < 1e-6 * flat[1].norm()
+    # b holds it: b with the pathwise term minus b without it, on the same batch, is its gradient over the actor
+    model._fit_critics()
+    with_path = model._linearise().b
+    pathwise_cost = model._pathwise_cost
+    model._pathwise_cost = lambda observations: th.zeros((), dtype=th.float64)
+    without = model._linearise().b
+    model._pathwise_cost = pathwise_cost
+    grads = th.autograd.grad(model._pathwise_cost(obs), params, allow_unused=True)  # log_std moves no mean: None
+    expected = th.cat([(th.zeros_like(p) if g is None else g).flatten() for g, p in zip(grads, params, strict=True)])
+    assert expected.norm() > 0 and (with_path - without - expected).norm() < 1e-4 * expected.norm()
+    with pytest.raises(ValueError, match="agent_actions='mean' needs Box actions"):
+        SoftConstraintTRPO("MlpPolicy", "CartPole-v1", demos=cartpole_demos, agent_actions="mean", **TINY)
+
+
+def test_pofd_sizes_its_discriminator_from_the_varying_features_and_loads_it(pendulum_demos, tmp_path):
+    from sb3_softconstraint import POfD
+
+    constant = Demonstrations(obs=pendulum_demos.obs, acts=np.full_like(pendulum_demos.acts, 2.0),
+                              episode_starts=pendulum_demos.episode_starts)  # fmt: skip
+    model = POfD("MlpPolicy", "Pendulum-v1", demos=constant, demo_features="varying", seed=0, **TINY)
+    assert model.discriminator[0].in_features == 3  # the action is constant in the demos
+    model.learn(256)
+    model.save(tmp_path / "pofd")
+    loaded = POfD.load(tmp_path / "pofd", env=make_vec_env("Pendulum-v1"))
+    assert loaded.discriminator[0].in_features == 3
+    loaded.set_demos(constant)
+    loaded.learn(128)

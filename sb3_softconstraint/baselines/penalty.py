@@ -13,7 +13,6 @@ from sb3_softconstraint.common.guided import (
     DemoSource,
     LinearisedProblem,
     StepProposal,
-    mean_sparse_return,
     release_threshold,
 )
 from sb3_softconstraint.common.parameter_docs import document_parameters
@@ -141,10 +140,11 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
             _init_setup_model=_init_setup_model,
         )
         if self.demos is not None:  # "demos" needs shipped demonstrations: say so now, not after the first update
-            release_threshold(release_return, self._resolve_demos())
+            self._resolve_demos()
 
     def penalty_at(self, n_updates: int) -> float:
-        """lambda after ``n_updates`` updates (derived from the saved update count, so loading keeps it)."""
+        """lambda after ``n_updates`` updates of the schedule (derived from the saved update count, so loading keeps
+        it), times the factor the release has applied so far."""
         if self.penalty_schedule == "exponential":
             return self.release_scale_ * self.penalty_coef * self.penalty_decay**n_updates
         if self.penalty_schedule == "linear":
@@ -160,14 +160,9 @@ class MMDPenaltyTRPO(DemoGuidedTRPO):
         return proposal
 
     def _after_update(self) -> None:
-        threshold = release_threshold(self.release_return, self._resolve_demos())
-        if threshold is not None:
-            sparse_return = mean_sparse_return(self.ep_info_buffer)
-            released = sparse_return is not None and sparse_return >= threshold
-            # Once the agent does better than the demonstrations on its own reward, they stop binding.
-            if released:
-                self.release_scale_ *= 0.5
-            self.logger.record("train/released", float(released))
+        # Once the agent does better than the demonstrations on its own reward, they stop binding.
+        if self._released():
+            self.release_scale_ *= 0.5
 
 
 @document_parameters

@@ -4,7 +4,6 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
@@ -121,10 +120,12 @@ class POfD(DemoGuidedTRPO):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        input_dim = spaces.flatdim(self.observation_space) + spaces.flatdim(self.action_space)
-        self.discriminator = nn.Sequential(*create_mlp(input_dim, 1, list(self.discriminator_net_arch), nn.Tanh)).to(
-            self.device
-        )
+        # The width of the features it compares (a custom or "varying" feature map needs the demos here); saved, so
+        # that load() rebuilds the same network before reading its weights.
+        if getattr(self, "discriminator_input_dim_", None) is None:
+            self.discriminator_input_dim_ = self._feature_width()
+        layers = create_mlp(self.discriminator_input_dim_, 1, list(self.discriminator_net_arch), nn.Tanh)
+        self.discriminator = nn.Sequential(*layers).to(self.device)
         self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=self.discriminator_learning_rate)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

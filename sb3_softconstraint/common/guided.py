@@ -9,6 +9,7 @@ diagnostics. A subclass only says which step to take from the linearised problem
 """
 
 import copy
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, partial
@@ -183,13 +184,6 @@ def window_starts(episode_starts: np.ndarray, window: int) -> np.ndarray:
     return np.maximum(np.maximum.accumulate(starts, axis=0), steps - window + 1)
 
 
-def mean_sparse_return(episodes: Any) -> float | None:
-    """The mean sparse return (``"sparse_r"``, written by :class:`~sb3_softconstraint.envs.SparseReward`) of the
-    episodes in SB3's ``ep_info_buffer``; None when none of them has one."""
-    sparse = [info["sparse_r"] for info in episodes or [] if "sparse_r" in info]
-    return float(np.mean(sparse)) if sparse else None
-
-
 def release_threshold(release_return: float | str | None, demos: Demonstrations | None) -> float | None:
     """The sparse episode return of ``release_return``: a number as it is, ``"demos"`` the mean sparse return that the
     shipped demonstration's manifest records, None none. With ``demos=None`` only the value's type is checked."""
@@ -273,6 +267,9 @@ class DemoGuidedTRPO(TRPO):
     #: the actions in the agent's pairs: ``"sampled"`` (the buffer's) or ``"mean"`` (the policy's mean action, so
     #: that the exploration noise the demos do not have is not charged; see :meth:`_pathwise_cost`)
     agent_actions: str = "sampled"
+    #: the sparse episode return at which the demonstrations stop binding (SoftConstraintTRPO, MMDPenaltyTRPO), read
+    #: by :func:`release_threshold`; None: never
+    release_return: float | str | None = None
 
     def __init__(
         self,
@@ -452,6 +449,7 @@ class DemoGuidedTRPO(TRPO):
             "_guidance_sample",
             "_feature_standardiser",
             "_varying_dims_",
+            "_release_threshold_",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -502,6 +500,7 @@ class DemoGuidedTRPO(TRPO):
             demos = Demonstrations.load(source, self.observation_space, self.action_space)
             self._demo_data = demos
             self._varying_dims_ = None
+            self._release_threshold_ = release_threshold(self.release_return, demos)
             if demos.source is not None:
                 self.demos_reference = demos.source
         return self._demo_data
@@ -641,6 +640,34 @@ class DemoGuidedTRPO(TRPO):
                 raise ValueError("demo_features='varying': every feature is constant in the demonstrations")
             self._varying_dims_ = th.nonzero(varying).flatten()
         return self._varying_dims_
+
+    def _feature_width(self) -> int:
+        """The number of features of a pair (needs the demonstrations unless the features are the default x = [s, a])."""
+        if self.demo_features is None:
+            return int(spaces.flatdim(self.observation_space) + spaces.flatdim(self.action_space))
+        return int(self._demo_features(self._resolve_demos()).shape[1])
+
+    def _released(self) -> bool | None:
+        """Whether the mean sparse return of a full window of training episodes (SB3's ``ep_info_buffer``, the last
+        ``stats_window_size``) has reached ``release_return``; None where no release is set. Logged as
+        ``train/released``."""
+        self._resolve_demos()
+        threshold = self._release_threshold_
+        if threshold is None:
+            return None
+        episodes = self.ep_info_buffer if self.ep_info_buffer is not None else []
+        sparse = [info["sparse_r"] for info in episodes if "sparse_r" in info]
+        if episodes and not sparse and not getattr(self, "_warned_no_sparse_return", False):
+            self._warned_no_sparse_return = True
+            warnings.warn(
+                f"{type(self).__name__}: release_return is set but no training episode has a sparse return "
+                "(info['episode']['sparse_r']): wrap the env in sb3_softconstraint.envs.SparseReward, or the "
+                "demonstrations never stop binding",
+                stacklevel=2,
+            )
+        released = bool(len(sparse) >= episodes.maxlen and np.mean(sparse) >= threshold) if sparse else False
+        self.logger.record("train/released", float(released))
+        return released
 
     def _demo_features(self, demos: Demonstrations) -> th.Tensor:
         """Demo features through the live VecNormalize statistics (read, never updated)."""
@@ -902,7 +929,11 @@ class DemoGuidedTRPO(TRPO):
                     param.copy_(original_param + coefficient * proposal.direction[start : start + n].view_as(param))
                     start += n
                 reward_gain, cost_change, kl = problem.evaluate()
-                checked = proposal.check() if proposal.check is not None and np.isfinite(kl) else cost_change
+                checked = cost_change
+                if proposal.check is not None and np.isfinite(kl) and (kl <= self.target_kl or shrinks == 0):
+                    checked = proposal.check()
+                    if shrinks == 0:  # what the check said of the full step, accepted or not
+                        self.logger.record("train/reweighted_mmd2_change_full_step", checked)
                 if np.isfinite(kl) and proposal.accept(reward_gain, checked, kl):
                     self.logger.record("train/reward_surrogate_gain", reward_gain)
                     self.logger.record("train/predicted_mmd2_change", cost_change)

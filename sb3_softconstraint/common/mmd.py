@@ -431,6 +431,7 @@ class ReweightedMMD2:
 
     (diagonals included, and W^2 in the first denominator, for the biased estimator). At w = 1 it is :func:`mmd2`.
     The terms that do not depend on w are computed once; each call costs one pass over the n x n kernel blocks.
+    Unbiased, with (almost) all the weight on one pair, it is inf.
 
     :param x: the agent's sample, shape (n, d), n >= 2
     :param y: the demonstrations, shape (m, d), m >= 2
@@ -470,6 +471,8 @@ class ReweightedMMD2:
         quadratic = float(w @ kw)
         if self.unbiased:
             square = float(w @ w)
+            if not total**2 - square > 1e-12 * total**2:  # (almost) all the weight on one pair: no pair to compare
+                return float("inf")
             # k(u, u) = 1 per bandwidth on the diagonal
             term_xx = (quadratic - square * len(self.sigmas)) / (total**2 - square)
         else:
