@@ -96,7 +96,7 @@ def _group(records: list[dict[str, Any]]) -> dict[tuple[str, int, str], Settings
 
 
 def _step_cases(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None) -> dict[str, Any] | None:
-    """The update counts of ours' runs summed over the runs whose ``train.log`` is here, with their number."""
+    """The update counts of ours' runs summed over the runs whose log is here, with their number."""
     cases: dict[str, int] = {}
     logs, updates, last_mmd2 = 0, 0, []
     for record in records:

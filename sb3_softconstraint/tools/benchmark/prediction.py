@@ -24,18 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from sb3_softconstraint.tools.benchmark.records import run_log
 from sb3_softconstraint.tools.diagnostics import read_updates
 
-#: the logs a run folder may hold, SB3's CSV first
-LOGS = ("progress.csv", "train.log")
 #: the estimates of a step's MMD^2 change that are compared with the realised one
 ESTIMATES = {"predicted": "train/predicted_mmd2_change", "reweighted": "train/reweighted_mmd2_change"}
 BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED = 2000, 0
-
-
-def run_log(folder: Path) -> Path | None:
-    """A run folder's log: ``progress.csv``, else ``train.log``; None where it has neither."""
-    return next((folder / name for name in LOGS if (folder / name).is_file()), None)
 
 
 def update_pairs(log: Path) -> dict[str, list[tuple[float, float]]]:
@@ -91,7 +85,7 @@ def measure(out: Path, algos: list[str] | None = None) -> list[dict[str, Any]]:
             record = json.loads(marker.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        log = run_log(marker.parent)
+        log = run_log(record, out, None)
         if log is None or (algos and record["algo"] not in algos):
             continue
         pairs = update_pairs(log)

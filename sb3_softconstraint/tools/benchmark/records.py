@@ -1,4 +1,4 @@
-"""A grid's finished runs as the report's tables read them: each run's record, folder, ``train.log`` and periodic
+"""A grid's finished runs as the report's tables read them: each run's record, folder, log and periodic
 evaluations, and the statistics over runs (rliable's IQM and probability of improvement, the tables' rounding).
 
 :mod:`~sb3_softconstraint.tools.benchmark.report` and :mod:`~sb3_softconstraint.tools.benchmark.ablations` both build
@@ -87,18 +87,22 @@ def run_folder(run_id: str, out: Path, folders: dict[str, Path] | None) -> Path:
     return (folders or {}).get(run_id, out / "runs" / run_id)
 
 
-def train_log(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> Path | None:
-    """A run's stdout log (``train.log`` in its run folder), or None where the folder holds none."""
-    log = run_folder(record["run_id"], out, folders) / "train.log"
-    return log if log.is_file() else None
+#: the logs a run folder may hold, SB3's CSV (what runs write from Phase A on) before the stdout log of older grids
+RUN_LOGS = ("progress.csv", "train.log")
+
+
+def run_log(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> Path | None:
+    """A run's log: ``progress.csv`` in its run folder, else its stdout log ``train.log``; None where it has neither."""
+    folder = run_folder(record["run_id"], out, folders)
+    return next((folder / name for name in RUN_LOGS if (folder / name).is_file()), None)
 
 
 def update_summary(record: dict[str, Any], out: Path, folders: dict[str, Path] | None) -> dict[str, Any] | None:
-    """What a run's updates did (``sb3-softcon diagnostics --summary`` of its ``train.log``), or None where its folder
+    """What a run's updates did (``sb3-softcon diagnostics --summary`` of its log), or None where its folder
     holds no log or the log no update of ours."""
     from sb3_softconstraint.tools.diagnostics import summarise
 
-    log = train_log(record, out, folders)
+    log = run_log(record, out, folders)
     summary = summarise(log) if log is not None else None
     return summary if summary and summary["updates"] else None
 

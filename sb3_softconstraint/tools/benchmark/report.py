@@ -5,7 +5,7 @@ the paper's Table 1 beside it, steps/s per method), ``seeds.md`` (every seed), `
 (rliable's IQM with 95% stratified-bootstrap intervals of returns normalised as (R - random) / (demo - random)),
 ``improvement.md`` / ``improvement.json`` (rliable's probability that ours beats each other method, per task and over
 the tasks), ``order.md`` / ``order.json`` (the methods' order here and in the paper, Kendall's tau), ``diagnostics.md`` /
-``diagnostics.json`` (what the updates of ours did, from each run's ``train.log``), ``peaks.md`` / ``peaks.json``
+``diagnostics.json`` (what the updates of ours did, from each run's log), ``peaks.md`` / ``peaks.json``
 (each run's best in-training evaluation beside its final return), ``distance.md`` / ``distance.json`` (how far the
 batches of the methods that log MMD^2 ended from the demos) and one learning-curve PNG per task from the zoo's
 ``evaluations.npz``; for the runs of the ablation presets, ``ablations.md`` / ``ablations.json`` and their figure
@@ -38,7 +38,7 @@ from sb3_softconstraint.tools.benchmark.records import (
     random_returns,
     rounded,
     run_folder,
-    train_log,
+    run_log,
     update_summary,
 )
 
@@ -245,7 +245,7 @@ def write_order(records: list[dict[str, Any]], out: Path) -> None:
 
 def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``diagnostics.md`` / ``diagnostics.json``: for each run of ours (the default variant) whose folder holds its
-    ``train.log``, what its updates did (``sb3-softcon diagnostics --summary``): how many took the plain TRPO step,
+    log, what its updates did (``sb3-softcon diagnostics --summary``): how many took the plain TRPO step,
     the constrained step, the recovery step or found no reward in the batch, how often the MMD^2 constraint was
     active at the step's optimum, and the batch's MMD^2 against the demos at the first and last update beside the
     tolerance at the end. Nothing is written when no such run exists."""
@@ -264,7 +264,7 @@ def write_diagnostics(records: list[dict[str, Any]], out: Path, folders: dict[st
         return
     (out / "diagnostics.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
-        "What the updates of ours did (`sb3-softcon diagnostics --summary` of each run's `train.log`): how many took "
+        "What the updates of ours did (`sb3-softcon diagnostics --summary` of each run's log): how many took "
         "the plain TRPO step (no point of the trust region violates the linearised MMD^2 constraint), the "
         "constrained step (the constraint cuts the trust region; its optimum may still be the TRPO step), the "
         "recovery step (no point of the trust region satisfies the constraint) and the no-reward rule's step (a "
@@ -445,7 +445,7 @@ def write_peaks(records: list[dict[str, Any]], out: Path, folders: dict[str, Pat
 
 def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
     """``distance.md`` / ``distance.json``: per task and method of the default variant, how far the policy's batches
-    ended from the demonstrations, for the methods that log it (``train/mmd2`` in the run's ``train.log``: ours,
+    ended from the demonstrations, for the methods that log it (``train/mmd2`` in the run's log: ours,
     Penalty, Penalty + Ann., MMD-IL): the batch MMD^2 against the demos averaged over the last tenth of the updates
     beside the final return, with the kernel bandwidth the runs measured it with (MMD^2 values compare only under
     one bandwidth). Nothing is written when no run logs it."""
@@ -455,7 +455,7 @@ def write_distance(records: list[dict[str, Any]], out: Path, folders: dict[str, 
     for record in sorted(records, key=lambda r: (r["env"], int(r["budget"]), r["algo"], int(r["seed"]))):
         if record["variant"] != "default":
             continue
-        log = train_log(record, out, folders)
+        log = run_log(record, out, folders)
         updates = read_updates(log) if log else []
         if not updates:
             continue
