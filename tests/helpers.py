@@ -1,6 +1,7 @@
 """Shared pieces of the algorithm tests: tiny settings, scripted demonstrators, log readers."""
 
 import csv
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -105,3 +106,14 @@ def assert_same_step(step_ours: th.Tensor, step_theirs: th.Tensor) -> None:
 def pair_count(xs, ys) -> float:
     """P(X > Y) by brute force over all pairs of runs, ties counting half."""
     return sum((x > y) + 0.5 * (x == y) for x in xs for y in ys) / (len(xs) * len(ys))
+
+
+def wait_for(condition, timeout: float, what: str, poll: float = 0.1):
+    """``condition()``'s first truthy result, polled every ``poll`` seconds; the test fails after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        result = condition()
+        if result:
+            return result
+        time.sleep(poll)
+    pytest.fail(f"timed out waiting for {what}")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+from helpers import wait_for
 from optuna.storages._rdb import models
 from optuna.trial import TrialState
 from sqlalchemy import orm
@@ -60,16 +61,6 @@ def standin_processes(out: Path) -> list[int]:
         ):
             found.append(int(entry.name))
     return found
-
-
-def wait_for(condition, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        result = condition()
-        if result:
-            return result
-        time.sleep(0.1)
-    pytest.fail(f"timed out waiting for {what}")
 
 
 def specs(n: int) -> list[RunSpec]:

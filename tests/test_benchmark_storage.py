@@ -12,10 +12,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import optuna
-import pytest
+from helpers import wait_for
 from optuna.trial import TrialState
 
 from sb3_softconstraint.tools.benchmark import main as benchmark_main
@@ -77,16 +76,6 @@ def test_a_failing_run_is_recorded_with_its_error_and_queued_again_on_request(po
     assert [trial.state for trial in grid_trials(postgres_url, "failing")] == [TrialState.FAIL, TrialState.WAITING]
 
 
-def _wait_for(condition, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        result = condition()
-        if result:
-            return result
-        time.sleep(0.2)
-    pytest.fail(f"timed out waiting for {what}")
-
-
 def _training_on(url: str, study: str, pid: int):
     """The trial the worker of process ``pid`` trains and has reported steps of, if any."""
     for trial in grid_trials(url, study):
@@ -114,7 +103,9 @@ def test_a_killed_workers_run_is_retried_and_the_report_equals_one_machines(post
             for name in ("a", "b")
         }
         try:
-            killed = _wait_for(lambda: _training_on(postgres_url, "killed", workers["a"].pid), 90, "worker a's progress")
+            killed = wait_for(
+                lambda: _training_on(postgres_url, "killed", workers["a"].pid), 90, "worker a's progress", poll=0.2
+            )
             capsys.readouterr()
             benchmark_main(["status", *where])
             assert f"running {killed.user_attrs['run_id']} on " in capsys.readouterr().out  # with its steps / 1,000
