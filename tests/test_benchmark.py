@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from helpers import pair_count
 
+from sb3_softconstraint import shipped
 from sb3_softconstraint.paper import TABLE1 as PAPER_TABLE1
 from sb3_softconstraint.paper import TABLE1_ALGOS
 from sb3_softconstraint.tools.benchmark import execution
@@ -776,3 +777,80 @@ def test_components_table_says_in_how_many_runs_the_terms_miss_part_of_the_retur
     assert "| PPO | 2 | -5.0 | 45.0 | 0% | 999 | - |" in table  # (90 - 99.9) / 2, the goal term (90 + 0) / 2
     write_components_table({"a": measured["a"]}, tmp_path)
     assert "do not sum" not in (tmp_path / "components.md").read_text()
+
+
+def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_from_the_logs(tmp_path):
+    from stable_baselines3.common.logger import CSVOutputFormat, Logger
+
+    # the normalisation read here straight from the shipped files, not through the reporting code
+    calibration = json.loads(shipped.data_dir("demos").joinpath("calibration.json").read_text())
+    envs = ("HalfCheetah-v5", "Hopper-v5")
+    randoms = {env: calibration[env]["random_policy"]["dense_mean"] for env in envs}
+    demos = {env: json.loads(shipped.data_dir("demos").joinpath(env, "manifest.json").read_text())["imperfect"]["mean_return"]
+             for env in envs}  # fmt: skip
+
+    def score(returns: dict[str, float]) -> float:
+        return sum((returns[env] - randoms[env]) / (demos[env] - randoms[env]) for env in envs) / len(envs)
+
+    finals = {  # (algo, variant, seed): (HalfCheetah-v5, Hopper-v5)
+        ("softcon", "default", 0): (1000.0, 500.0), ("softcon", "default", 1): (2000.0, 800.0),
+        ("softcon", "fast", 0): (3000.0, 900.0), ("softcon", "fast", 1): (1500.0, 700.0),
+        ("softcon", "slow", 0): (500.0, 2000.0),
+        ("softcon", "half", 0): (4000.0, None),  # one task only: not scored
+        ("penalty_ann", "default", 0): (100.0, 100.0), ("penalty_ann", "quick", 0): (200.0, 300.0),
+    }  # fmt: skip
+    cases = ["trpo", "constrained", "trpo", "trpo", "recovery", "constrained", "trpo", "trpo"]
+    for (algo, variant, seed), values in finals.items():
+        folder = tmp_path / ("ref" if variant == "default" else "new")
+        for env, value in zip(envs, values, strict=True):
+            if value is None:
+                continue
+            record = _record(algo, env, seed, value, variant)
+            run = folder / "runs" / record["run_id"]
+            run.mkdir(parents=True)
+            (run / "final_eval.json").write_text(json.dumps(record))
+            logger = Logger(str(run), [CSVOutputFormat(str(run / "progress.csv"))])
+            for update, case in enumerate(cases, start=1):
+                logger.record("time/total_timesteps", 1024 * update)
+                logger.record("train/mmd2", 0.01 * update + seed)
+                logger.record("train/step_case", case)
+                if algo == "softcon":
+                    logger.record("train/tolerance", 0.05 * update)
+                else:
+                    logger.record("train/penalty_coef", 2.0 * 0.5**update)
+                logger.dump(1024 * update)
+            logger.close()
+    benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref")])
+    rows = json.loads((tmp_path / "new" / "ranking.json").read_text())
+    assert [(row["algo"], row["variant"]) for row in rows] == [
+        ("penalty_ann", "quick"),
+        ("softcon", "slow"),
+        ("softcon", "fast"),
+    ]  # "half" lacks a task
+    by_variant = {row["variant"]: row for row in rows}
+    fast = [score(dict(zip(envs, finals["softcon", "fast", seed], strict=True))) for seed in (0, 1)]
+    default = [score(dict(zip(envs, finals["softcon", "default", seed], strict=True))) for seed in (0, 1)]
+    assert by_variant["fast"]["scores"] == {"0": pytest.approx(fast[0]), "1": pytest.approx(fast[1])}
+    assert by_variant["fast"]["difference"] == pytest.approx((fast[0] + fast[1] - default[0] - default[1]) / 2)
+    # slow has seed 0 only: its reference is the default's seed 0 alone
+    slow = score(dict(zip(envs, finals["softcon", "slow", 0], strict=True)))
+    assert by_variant["slow"]["difference"] == pytest.approx(slow - default[0])
+    assert "| Ours (SoftConstraintTRPO) | slow | 1 |" in (tmp_path / "new" / "ranking.md").read_text()
+    # --seeds keeps only those seeds, --into writes elsewhere
+    benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"),
+                    "--seeds", "1", "--into", str(tmp_path / "s1")])  # fmt: skip
+    only = json.loads((tmp_path / "s1" / "ranking.json").read_text())
+    assert [(row["variant"], list(row["scores"])) for row in only] == [("fast", ["1"])]
+    # the hold: 3 of 8 updates bound, the last at update 6; d_k and MMD^2 at the last update; lambda left 0.5^7
+    entries = {(e["env"], e["algo"], e["variant"]): e for e in json.loads((tmp_path / "new" / "mechanisms.json").read_text())}
+    fast_hopper = entries["Hopper-v5", "softcon", "fast"]
+    assert fast_hopper["seeds"] == [0, 1]
+    assert fast_hopper["variant_means"]["bound_share"] == pytest.approx(3 / 8)
+    assert fast_hopper["variant_means"]["last_bound_update"] == 6
+    assert fast_hopper["variant_means"]["last_tolerance"] == pytest.approx(0.4)
+    assert fast_hopper["variant_means"]["last_mmd2"] == pytest.approx(0.08 + 0.5)
+    assert fast_hopper["reference_means"]["final_mean"] == pytest.approx((500.0 + 800.0) / 2)
+    quick = entries["Hopper-v5", "penalty_ann", "quick"]["variant_means"]
+    assert quick["bound_share"] is None and quick["last_tolerance"] is None
+    assert quick["penalty_left"] == pytest.approx(0.5**7)
+    assert ("HalfCheetah-v5", "softcon", "half") in entries  # the hold needs no second task

@@ -32,6 +32,9 @@ UPDATE_KEYS = ("train/mmd2", "train/discriminator_accuracy")
 SEPARATED_ACCURACY = 0.99
 SEPARATED_UPDATES = 10
 
+#: the step cases of SoftConstraintTRPO on which the constraint, not the reward, decided the step
+BOUND_CASES = ("constrained", "recovery")
+
 CASE_COLOURS = {"recovery": "tab:red", "no_reward": "tab:orange", "constrained": "tab:blue", "trpo": "tab:green"}
 
 
@@ -131,6 +134,7 @@ def summarise(log: Path) -> dict[str, Any]:
     accepted = values("train/is_line_search_success")
     mmd = values("train/mmd2")
     accuracy = values("train/discriminator_accuracy")
+    bound = [index for index, row in enumerate(rows, start=1) if row.get("train/step_case") in BOUND_CASES]
 
     def first(key: str) -> float | None:
         logged = values(key)
@@ -156,6 +160,10 @@ def summarise(log: Path) -> dict[str, Any]:
         # the closest any batch came to the demos: an annealed tolerance that grows past it changes the constraint
         "min_mmd2": min(mmd) if mmd else None,
         "last_tolerance": last("train/tolerance"),
+        # the last update (counted from 1) whose step the constraint decided; None if none did
+        "last_bound_update": bound[-1] if bound else None,
+        "first_penalty_coef": first("train/penalty_coef"),
+        "last_penalty_coef": last("train/penalty_coef"),
         "first_discriminator_accuracy": first("train/discriminator_accuracy"),
         "discriminator_separated_at": separated_at(accuracy),
         "first_pofd_bonus": first("train/pofd_bonus_mean"),

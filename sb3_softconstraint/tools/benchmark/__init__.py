@@ -103,12 +103,17 @@ def main(argv: list[str] | None = None) -> None:
     report_parser.add_argument("--into", default=None, metavar="FOLDER",
                                help="write the report here (default: --out); runs come from --out or --storage")  # fmt: skip
     compare_parser = commands.add_parser(
-        "compare", help="each variant of a grid against a reference grid, paired by seed (writes paired.md)"
+        "compare",
+        help="each variant of a grid against a reference grid, paired by seed (writes paired.md, ranking.md, mechanisms.md)",
     )
     compare_parser.add_argument("--out", default="results/benchmark", help="the grid whose variants are compared")
     compare_parser.add_argument("--reference", default=None, help="the reference grid's folder (default: --out)")
     compare_parser.add_argument("--reference-variant", default="default", help="the reference runs' variant")
-    compare_parser.add_argument("--output", default="paired.md", help="the table's file name in --out")
+    compare_parser.add_argument("--output", default="paired.md", help="the paired table's file name")
+    compare_parser.add_argument("--seeds", nargs="+", type=int, default=None,
+                                help="only the runs of these seeds (default: every finished run)")  # fmt: skip
+    compare_parser.add_argument("--into", default=None, metavar="FOLDER",
+                                help="write the tables here (default: --out)")  # fmt: skip
     tables_parser = commands.add_parser(
         "tables", help="refill the result tables of Markdown pages (default: README.md and docs/) from the seeds.md they quote"
     )

@@ -330,21 +330,31 @@ def paired_table(pairs: dict[tuple[str, int, str, str], list[tuple[int, float, f
 
 
 def compare(args: argparse.Namespace) -> None:
-    """Write ``--output`` (default ``paired.md``) into ``--out``: its variants against ``--reference``'s runs (default:
-    ``--out`` itself)."""
+    """Write ``--output`` (default ``paired.md``) into ``--into`` (default ``--out``): the variants of ``--out`` against
+    ``--reference``'s runs (default: ``--out`` itself), then the configurations' ranking and what their updates did
+    (:func:`~sb3_softconstraint.tools.benchmark.selection.write_selection`); ``--seeds`` keeps only those seeds."""
+    from sb3_softconstraint.tools.benchmark.selection import write_selection
+
     out = Path(args.out)
     records = load_records(out)
+    if args.seeds is not None:
+        records = [record for record in records if int(record["seed"]) in args.seeds]
     if not records:
-        raise SystemExit(f"no finished runs under {out / 'runs'}")
-    references = load_records(Path(args.reference)) if args.reference else records
+        raise SystemExit(f"no finished runs under {out / 'runs'}" + (f" of seeds {args.seeds}" if args.seeds else ""))
+    reference_out = Path(args.reference) if args.reference else out
+    references = load_records(reference_out) if args.reference else records
     pairs = paired_runs(records, references, args.reference_variant)
     if not pairs:
         raise SystemExit(f"no run under {out / 'runs'} has a run of variant {args.reference_variant!r} with the same method, "
-                         f"task, budget and seed under {Path(args.reference or out) / 'runs'}: name the reference grid "
+                         f"task, budget and seed under {reference_out / 'runs'}: name the reference grid "
                          "with --reference and its variant with --reference-variant")  # fmt: skip
-    path = out / args.output
+    into = Path(args.into) if args.into else out
+    into.mkdir(parents=True, exist_ok=True)
+    path = into / args.output
     path.write_text(paired_table(pairs, args.reference_variant))
+    write_selection(records, references, out, reference_out, args.reference_variant, into=into)
     print(path.read_text())
+    print((into / "ranking.md").read_text())
 
 
 def write_curves(records: list[dict[str, Any]], out: Path, folders: dict[str, Path] | None = None) -> None:
