@@ -426,6 +426,33 @@ def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_t
         benchmark_main(["report", "--out", str(grid), "--seeds", "7", "--into", str(snapshot)])
 
 
+def test_a_rerun_of_some_methods_is_reported_beside_the_kept_runs_of_the_others(tmp_path):
+    committed = {"softcon": [10, 20], "pofd": [30, 40]}
+    rerun = {"softcon": [70, 90]}
+    for name, finals in (("committed", committed), ("rerun", rerun)):
+        for algo, values in finals.items():
+            for seed, value in enumerate(values):
+                spec = RunSpec(algo, "Hopper-v5", seed, 1000)
+                folder = tmp_path / name / "runs" / spec.run_id
+                zoo_run_folder(folder, spec).mkdir(parents=True)
+                record = {**_record(algo, "Hopper-v5", seed, value), "final_std": 1.0, "final_episodes": 50,
+                          "steps_per_s": 100.0, "train_wall_s": 10.0}  # fmt: skip
+                (folder / "final_eval.json").write_text(json.dumps(record))
+                np.savez(zoo_run_folder(folder, spec) / "evaluations.npz", timesteps=np.array([500, 1000]),
+                         results=np.full((2, 3), float(value)), ep_lengths=np.ones((2, 3)))  # fmt: skip
+    benchmark_main(["report", "--out", str(tmp_path / "rerun"), "--keep-from", str(tmp_path / "committed")])
+    finals = {
+        (row["algo"], row["seed"]): float(row["final_mean"])
+        for row in csv.DictReader((tmp_path / "rerun" / "runs.csv").open())
+    }
+    assert finals == {("softcon", "0"): 70.0, ("softcon", "1"): 90.0, ("pofd", "0"): 30.0, ("pofd", "1"): 40.0}
+    improvement = json.loads((tmp_path / "rerun" / "improvement.json").read_text())["methods"]["pofd"]["all"]
+    assert improvement["probability"] == pytest.approx(1.0)
+    assert (tmp_path / "rerun" / "curves_Hopper-v5.png").stat().st_size > 1000  # the kept runs' curves come along
+    with pytest.raises(SystemExit, match="no finished run there of a method other than softcon"):
+        benchmark_main(["report", "--out", str(tmp_path / "rerun"), "--keep-from", str(tmp_path / "rerun")])
+
+
 def test_readme_blocks_are_refilled_from_seeds_md(tmp_path):
     results = tmp_path / "results" / "pilot"
     results.mkdir(parents=True)

@@ -100,6 +100,9 @@ def main(argv: list[str] | None = None) -> None:
     _grid_options(report_parser)
     report_parser.add_argument("--seeds", nargs="+", type=int, default=None,
                                help="only the runs of these seeds (default: every finished run)")  # fmt: skip
+    report_parser.add_argument("--keep-from", default=None, metavar="FOLDER",
+                               help="also report the runs of this grid's methods that --out has no run of (a rerun of "
+                                    "some methods beside the kept runs of the others)")  # fmt: skip
     report_parser.add_argument("--into", default=None, metavar="FOLDER",
                                help="write the report here (default: --out); runs come from --out or --storage")  # fmt: skip
     compare_parser = commands.add_parser(

@@ -513,12 +513,24 @@ def storage_records(url: str, study: str) -> tuple[list[dict[str, Any]], dict[st
     return grid.records(), folders
 
 
+def kept_records(records: list[dict[str, Any]], keep_from: Path) -> list[dict[str, Any]]:
+    """The finished runs of ``keep_from`` whose method has no run in ``records``: the methods a rerun left as they
+    were keep their runs."""
+    rerun = {record["algo"] for record in records}
+    kept = [record for record in load_records(keep_from) if record["algo"] not in rerun]
+    if not kept:
+        raise SystemExit(f"--keep-from {keep_from}: no finished run there of a method other than "
+                         f"{', '.join(sorted(rerun))}")  # fmt: skip
+    return kept
+
+
 def report(args: argparse.Namespace) -> None:
     """Write the report into ``--out`` from its ``runs/*/final_eval.json``, or with ``--storage`` from the study: its
     finished trials' records, and for the curves the run folders the workers recorded or, where this machine cannot
     read those, ``<out>/runs/<run id>/`` (copy the workers' ``runs/`` there). ``--seeds`` keeps only the runs of
     those seeds and ``--into`` writes the report to another folder (the runs are still read from ``--out``): a
-    snapshot over a fixed set of seeds, e.g. a balanced one while further seeds train."""
+    snapshot over a fixed set of seeds, e.g. a balanced one while further seeds train. ``--keep-from`` adds another
+    grid's runs of the methods that ``--out`` has none of (:func:`kept_records`)."""
     out = Path(args.out)
     storage = getattr(args, "storage", None)
     if storage:
@@ -527,6 +539,12 @@ def report(args: argparse.Namespace) -> None:
         records, folders = load_records(out), {}
     if not records:
         raise SystemExit(f"no finished runs in study {args.study!r}" if storage else f"no finished runs under {out / 'runs'}")
+    folders = {record["run_id"]: run_folder(record["run_id"], out, folders) for record in records}
+    keep_from = getattr(args, "keep_from", None)
+    if keep_from:
+        kept = kept_records(records, Path(keep_from))
+        records = [*records, *kept]
+        folders |= {record["run_id"]: Path(keep_from) / "runs" / record["run_id"] for record in kept}
     seeds = getattr(args, "seeds", None)
     if seeds is not None:
         found = sorted({record["seed"] for record in records})
@@ -536,7 +554,6 @@ def report(args: argparse.Namespace) -> None:
                 f"no finished run has seed {' or '.join(map(str, seeds))}; the finished runs have seeds "
                 f"{', '.join(map(str, found))}: pass some of those to --seeds"
             )
-    folders = {record["run_id"]: run_folder(record["run_id"], out, folders) for record in records}
     out = Path(getattr(args, "into", None) or out)
     out.mkdir(parents=True, exist_ok=True)
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
