@@ -448,7 +448,16 @@ def test_a_rerun_of_some_methods_is_reported_beside_the_kept_runs_of_the_others(
     assert finals == {("softcon", "0"): 70.0, ("softcon", "1"): 90.0, ("pofd", "0"): 30.0, ("pofd", "1"): 40.0}
     improvement = json.loads((tmp_path / "rerun" / "improvement.json").read_text())["methods"]["pofd"]["all"]
     assert improvement["probability"] == pytest.approx(1.0)
-    assert (tmp_path / "rerun" / "curves_Hopper-v5.png").stat().st_size > 1000  # the kept runs' curves come along
+    grids = {row["algo"]: row["grid"] for row in csv.DictReader((tmp_path / "rerun" / "runs.csv").open())}
+    assert grids == {"softcon": str(tmp_path / "rerun"), "pofd": str(tmp_path / "committed")}
+    # the kept runs' evaluations are read from their own grid
+    peaks = json.loads((tmp_path / "rerun" / "peaks.json").read_text())
+    assert {(entry["algo"], entry["seed"], entry["best_eval"]) for entry in peaks} == {
+        ("softcon", 0, 70.0),
+        ("softcon", 1, 90.0),
+        ("pofd", 0, 30.0),
+        ("pofd", 1, 40.0),
+    }
     with pytest.raises(SystemExit, match="no finished run there of a method other than softcon"):
         benchmark_main(["report", "--out", str(tmp_path / "rerun"), "--keep-from", str(tmp_path / "rerun")])
 
@@ -807,7 +816,7 @@ def test_components_table_says_in_how_many_runs_the_terms_miss_part_of_the_retur
 
 
 def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_from_the_logs(tmp_path):
-    from stable_baselines3.common.logger import CSVOutputFormat, Logger
+    from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, Logger
 
     # the normalisation read here straight from the shipped files, not through the reporting code
     calibration = json.loads(shipped.data_dir("demos").joinpath("calibration.json").read_text())
@@ -816,17 +825,20 @@ def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_f
     demos = {env: json.loads(shipped.data_dir("demos").joinpath(env, "manifest.json").read_text())["imperfect"]["mean_return"]
              for env in envs}  # fmt: skip
 
-    def score(returns: dict[str, float]) -> float:
+    def score(algo: str, variant: str, seed: int) -> float:
+        returns = dict(zip(envs, finals[algo, variant, seed], strict=True))
         return sum((returns[env] - randoms[env]) / (demos[env] - randoms[env]) for env in envs) / len(envs)
 
     finals = {  # (algo, variant, seed): (HalfCheetah-v5, Hopper-v5)
         ("softcon", "default", 0): (1000.0, 500.0), ("softcon", "default", 1): (2000.0, 800.0),
         ("softcon", "fast", 0): (3000.0, 900.0), ("softcon", "fast", 1): (1500.0, 700.0),
-        ("softcon", "slow", 0): (500.0, 2000.0),
+        ("softcon", "slow", 0): (500.0, 3000.0),  # one seed, a higher score than fast's two: ranked below them
         ("softcon", "half", 0): (4000.0, None),  # one task only: not scored
         ("penalty_ann", "default", 0): (100.0, 100.0), ("penalty_ann", "quick", 0): (200.0, 300.0),
     }  # fmt: skip
-    cases = ["trpo", "constrained", "trpo", "trpo", "recovery", "constrained", "trpo", "trpo"]
+    # per update: step case, recovery, nu; bound: the recovery step or nu > 0 (updates 2, 5 and 6), not case 3's nu = 0
+    updates = [("trpo", 0, "nan"), ("constrained", 0, 0.4), ("constrained", 0, 0.0), ("trpo", 0, "nan"),
+               ("recovery", 1, "nan"), ("no_reward", 1, "nan"), ("trpo", 0, "nan"), ("constrained", 0, 0.0)]  # fmt: skip
     for (algo, variant, seed), values in finals.items():
         folder = tmp_path / ("ref" if variant == "default" else "new")
         for env, value in zip(envs, values, strict=True):
@@ -836,48 +848,70 @@ def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_f
             run = folder / "runs" / record["run_id"]
             run.mkdir(parents=True)
             (run / "final_eval.json").write_text(json.dumps(record))
-            logger = Logger(str(run), [CSVOutputFormat(str(run / "progress.csv"))])
-            for update, case in enumerate(cases, start=1):
+            # the reference's logs are stdout logs (train.log), the variants' SB3 CSV
+            human = variant == "default"
+            output = HumanOutputFormat(str(run / "train.log")) if human else CSVOutputFormat(str(run / "progress.csv"))
+            logger = Logger(str(run), [output])
+            for update, (case, recovery, nu) in enumerate(updates, start=1):
                 logger.record("time/total_timesteps", 1024 * update)
                 logger.record("train/mmd2", 0.01 * update + seed)
                 logger.record("train/step_case", case)
                 if algo == "softcon":
                     logger.record("train/tolerance", 0.05 * update)
+                    logger.record("train/recovery", recovery)
+                    logger.record("train/lagrange_nu", float(nu))
                 else:
                     logger.record("train/penalty_coef", 2.0 * 0.5**update)
                 logger.dump(1024 * update)
             logger.close()
     benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref")])
-    rows = json.loads((tmp_path / "new" / "ranking.json").read_text())
-    assert [(row["algo"], row["variant"]) for row in rows] == [
-        ("penalty_ann", "quick"),
-        ("softcon", "slow"),
-        ("softcon", "fast"),
+    ranked = json.loads((tmp_path / "new" / "ranking.json").read_text())
+    assert ranked["tasks"] == list(envs)
+    rows = ranked["rows"]
+    assert [(row["algo"], row["variant"], row["seeds"]) for row in rows] == [
+        ("penalty_ann", "quick", [0]),
+        ("softcon", "fast", [0, 1]),
+        ("softcon", "slow", [0]),
     ]  # "half" lacks a task
-    by_variant = {row["variant"]: row for row in rows}
-    fast = [score(dict(zip(envs, finals["softcon", "fast", seed], strict=True))) for seed in (0, 1)]
-    default = [score(dict(zip(envs, finals["softcon", "default", seed], strict=True))) for seed in (0, 1)]
-    assert by_variant["fast"]["scores"] == {"0": pytest.approx(fast[0]), "1": pytest.approx(fast[1])}
-    assert by_variant["fast"]["difference"] == pytest.approx((fast[0] + fast[1] - default[0] - default[1]) / 2)
-    # slow has seed 0 only: its reference is the default's seed 0 alone
-    slow = score(dict(zip(envs, finals["softcon", "slow", 0], strict=True)))
-    assert by_variant["slow"]["difference"] == pytest.approx(slow - default[0])
-    assert "| Ours (SoftConstraintTRPO) | slow | 1 |" in (tmp_path / "new" / "ranking.md").read_text()
-    # --seeds keeps only those seeds, --into writes elsewhere
+    assert score("softcon", "slow", 0) > np.mean([score("softcon", "fast", seed) for seed in (0, 1)])
+    fast, slow = rows[1], rows[2]
+    assert fast["scores"] == pytest.approx([score("softcon", "fast", 0), score("softcon", "fast", 1)])
+    default = [score("softcon", "default", seed) for seed in (0, 1)]
+    assert fast["difference"] == pytest.approx(np.mean(fast["scores"]) - np.mean(default))
+    assert slow["difference"] == pytest.approx(score("softcon", "slow", 0) - default[0])  # the default's seed 0 alone
+    assert "| Ours (SoftConstraintTRPO) | 1,000 | slow | 1 |" in (tmp_path / "new" / "ranking.md").read_text()
+    # --envs scores on the named tasks only: "half" now appears; --seeds keeps only those seeds, --into writes elsewhere
     benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref"),
-                    "--seeds", "1", "--into", str(tmp_path / "s1")])  # fmt: skip
-    only = json.loads((tmp_path / "s1" / "ranking.json").read_text())
-    assert [(row["variant"], list(row["scores"])) for row in only] == [("fast", ["1"])]
+                    "--envs", "HalfCheetah-v5", "--seeds", "0", "--into", str(tmp_path / "s0")])  # fmt: skip
+    only = json.loads((tmp_path / "s0" / "ranking.json").read_text())["rows"]
+    assert [row["variant"] for row in only if row["algo"] == "softcon"] == ["half", "fast", "slow"]
+    assert not (tmp_path / "s0" / "runs").exists()
     # the hold: 3 of 8 updates bound, the last at update 6; d_k and MMD^2 at the last update; lambda left 0.5^7
     entries = {(e["env"], e["algo"], e["variant"]): e for e in json.loads((tmp_path / "new" / "mechanisms.json").read_text())}
-    fast_hopper = entries["Hopper-v5", "softcon", "fast"]
-    assert fast_hopper["seeds"] == [0, 1]
-    assert fast_hopper["variant_means"]["bound_share"] == pytest.approx(3 / 8)
-    assert fast_hopper["variant_means"]["last_bound_update"] == 6
-    assert fast_hopper["variant_means"]["last_tolerance"] == pytest.approx(0.4)
-    assert fast_hopper["variant_means"]["last_mmd2"] == pytest.approx(0.08 + 0.5)
-    assert fast_hopper["reference_means"]["final_mean"] == pytest.approx((500.0 + 800.0) / 2)
-    quick = entries["Hopper-v5", "penalty_ann", "quick"]["variant_means"]
+    hopper = entries["Hopper-v5", "softcon", "fast"]
+    assert hopper["seeds"] == [0, 1]
+    assert hopper["means"]["bound_share"] == pytest.approx(3 / 8)
+    assert hopper["means"]["last_bound_update"] == 6
+    assert hopper["means"]["last_tolerance"] == pytest.approx(0.4)
+    assert hopper["means"]["last_mmd2"] == pytest.approx(0.08 + 0.5)
+    # the reference's, read from its stdout logs
+    assert hopper["reference_means"]["final_mean"] == pytest.approx((500.0 + 800.0) / 2)
+    assert hopper["reference_means"]["bound_share"] == pytest.approx(3 / 8)
+    quick = entries["Hopper-v5", "penalty_ann", "quick"]["means"]
     assert quick["bound_share"] is None and quick["last_tolerance"] is None
     assert quick["penalty_left"] == pytest.approx(0.5**7)
     assert ("HalfCheetah-v5", "softcon", "half") in entries  # the hold needs no second task
+    table = (tmp_path / "new" / "mechanisms.md").read_text()
+    assert "| Hopper-v5 | 1,000 | Ours (SoftConstraintTRPO) | fast | 2 | 800 | 38% | 6 | 0.4 | - | 0.58 |" in table
+    assert "| Hopper-v5 | 1,000 | Penalty + Ann. | quick | 1 | 300 | - | - | - | 0.0078 | 0.08 |" in table
+    # the reference row once per task, method and seeds: fast (seeds 0, 1) and slow (seed 0) on Hopper-v5
+    assert table.count("| Hopper-v5 | 1,000 | Ours (SoftConstraintTRPO) | default (reference) |") == 2
+    # without --reference, or naming --out itself, a grid's own default runs are the reference, and never ranked
+    import shutil
+
+    for folder in ("new", "ref"):
+        shutil.copytree(tmp_path / folder / "runs", tmp_path / "mixed" / "runs", dirs_exist_ok=True)
+    for name, reference in (("own", []), ("named", ["--reference", str(tmp_path / "mixed")])):
+        benchmark_main(["compare", "--out", str(tmp_path / "mixed"), *reference, "--into", str(tmp_path / name)])
+        assert json.loads((tmp_path / name / "ranking.json").read_text())["rows"] == rows
+        assert (tmp_path / name / "mechanisms.md").read_text() == table

@@ -297,6 +297,41 @@ def test_prediction_pairs_each_estimate_with_the_next_batchs_change(tmp_path, ca
     assert "| softcon | Hopper-v5 | default | 2 | 20 |" in (tmp_path / "prediction.md").read_text()
 
 
+def test_prediction_splits_bound_from_free_updates_and_measures_regression_on_the_violation(tmp_path):
+    from sb3_softconstraint.tools.benchmark import main as benchmark_main
+
+    rng = np.random.default_rng(1)
+    n = 400
+    violation = rng.normal(0.0, 0.05, size=n)
+    bound = rng.random(n) < 0.5
+    mmd2 = [0.2]
+    rows = []
+    for k in range(n):
+        # a free update reverts 60% of its violation, a bound one all of it: known slopes on c of -0.6 and -1
+        share = 1.0 if bound[k] else 0.6
+        predicted = -violation[k] if bound[k] else rng.normal(0.0, 0.01)
+        rows.append({"train/mmd2": mmd2[-1], "train/is_line_search_success": 1.0, "train/predicted_mmd2_change": predicted,
+                     "train/constraint_violation": violation[k], "train/recovery": 0.0,
+                     "train/lagrange_nu": 0.3 if bound[k] else 0.0, "time/total_timesteps": 2048 * (k + 1)})  # fmt: skip
+        mmd2.append(mmd2[-1] - share * violation[k] + rng.normal(0.0, 1e-3))
+    _write_run(tmp_path, "softcon__Hopper-v5__default__s0__1", "softcon", "Hopper-v5", 0, rows)
+    benchmark_main(["prediction", "--out", str(tmp_path)])
+    (row,) = json.loads((tmp_path / "prediction.json").read_text())
+    last = n - 1  # the last update has no next batch
+    free, tied = ~bound[:last], bound[:last]
+    realised = np.diff(mmd2)[:last]
+    assert row["bound"]["updates"] == tied.sum() and row["free"]["updates"] == free.sum()
+    # against numpy's least squares on the same pairs
+    assert row["free"]["violation_slope"] == pytest.approx(np.polyfit(violation[:last][free], realised[free], 1)[0])
+    assert row["free"]["violation_slope"] == pytest.approx(-0.6, abs=0.02)
+    assert row["bound"]["violation_slope"] == pytest.approx(-1.0, abs=0.02)
+    assert row["bound"]["slope"] == pytest.approx(1.0, abs=0.02)
+    low, high = row["free"]["violation_slope_95"]
+    assert low < -0.6 < high
+    table = (tmp_path / "prediction_split.md").read_text()
+    assert f"| softcon | Hopper-v5 | default | {tied.sum()} |" in table
+
+
 def test_varying_features_leave_out_what_the_demos_hold_constant(pendulum_demos):
     """Demos whose action is constant: the MMD^2 is the one of the observations alone (explicit sums)."""
     constant = Demonstrations(obs=pendulum_demos.obs, acts=np.full_like(pendulum_demos.acts, 2.0),

@@ -1,13 +1,12 @@
 #!/usr/bin/env bash
-# Phase A: the soft constraint's mechanisms, one at a time, on the development tasks (Hopper-v5, HalfCheetah-v5),
-# 1M steps, seeds 0-2, beside as many configurations of Penalty + Ann.'s own release. Queued seed by seed so that
-# every variant has seed 0 before any has seed 1. Each run pairs by seed with the committed Table 1 run of its
-# method (results/table1_protocol, variant "default"). Round 1 of README.md: seed 0 of every configuration. Run from
-# the repository root.
+# Phase A, round 1 (README.md): the soft constraint's mechanisms, one at a time, on the development tasks (Hopper-v5,
+# HalfCheetah-v5), 1M steps, seed 0, beside as many configurations of Penalty + Ann.'s own release, the two methods
+# alternating. Each run pairs by seed with the committed Table 1 run of its method (results/table1_protocol, variant
+# "default"). Run from the repository root.
 set -euo pipefail
 OUT=results/softcon_variants_1m
 Q="--out $OUT --storage sqlite:///$OUT/grid.db --workers 0 --budget 1000000"
-for seed in 0; do
+for seed in 0; do  # round 2 queues seeds 1 and 2 of the chosen configurations
     for env in HalfCheetah-v5 Hopper-v5; do
         S="--envs $env --seeds $seed $Q"
         # ours: how fast the tolerance lets go (the paper's rule is a constant epsilon per update, eq. 4)

@@ -15,6 +15,7 @@ POfD's logs, which have no MMD^2 but the discriminator's accuracy and bonus of e
 import argparse
 import csv
 import json
+import math
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -31,9 +32,6 @@ UPDATE_KEYS = ("train/mmd2", "train/discriminator_accuracy")
 #: at or above SEPARATED_ACCURACY for SEPARATED_UPDATES batches in a row; its bonus then vanishes
 SEPARATED_ACCURACY = 0.99
 SEPARATED_UPDATES = 10
-
-#: the step cases of SoftConstraintTRPO on which the constraint, not the reward, decided the step
-BOUND_CASES = ("constrained", "recovery")
 
 CASE_COLOURS = {"recovery": "tab:red", "no_reward": "tab:orange", "constrained": "tab:blue", "trpo": "tab:green"}
 
@@ -110,6 +108,20 @@ def plot_comparison(logs: list[Path], labels: list[str], out: Path, title: str |
     plt.close(figure)
 
 
+def constraint_bound(row: dict[str, str]) -> bool:
+    """Whether the constraint, not the reward, decided an update's step: the recovery step, or the linearised
+    constraint active at the step's optimum (``lagrange_nu`` > 0). A constrained case with nu = 0 (the TRPO step
+    already feasible) is not bound."""
+
+    def number(key: str) -> float:
+        try:
+            return float(row.get(key) or "nan")
+        except ValueError:
+            return math.nan
+
+    return number("train/recovery") == 1 or number("train/lagrange_nu") > 0
+
+
 def summarise(log: Path) -> dict[str, Any]:
     """Counts and means over a run's updates: step cases, line search, how often the MMD^2 constraint binds.
 
@@ -119,7 +131,9 @@ def summarise(log: Path) -> dict[str, Any]:
 
     Where the run ended: the last logged ``rollout/ep_rew_mean`` and ``rollout/sparse_ep_rew_mean`` (SB3 averages
     both over the last ``stats_window_size`` training episodes, 100 by default) and the policy's mean action
-    standard deviation ``train/std`` after its last update (None where a log has no such key).
+    standard deviation ``train/std`` after its last update (None where a log has no such key). How firmly the
+    demonstrations held it: the updates the constraint decided (:func:`constraint_bound`) and the last of them, the
+    penalty methods' weight ``train/penalty_coef`` at the first and the last update.
     """
     rows = read_updates(log)
 
@@ -134,7 +148,7 @@ def summarise(log: Path) -> dict[str, Any]:
     accepted = values("train/is_line_search_success")
     mmd = values("train/mmd2")
     accuracy = values("train/discriminator_accuracy")
-    bound = [index for index, row in enumerate(rows, start=1) if row.get("train/step_case") in BOUND_CASES]
+    bound = [index for index, row in enumerate(rows, start=1) if constraint_bound(row)]
 
     def first(key: str) -> float | None:
         logged = values(key)
@@ -160,8 +174,9 @@ def summarise(log: Path) -> dict[str, Any]:
         # the closest any batch came to the demos: an annealed tolerance that grows past it changes the constraint
         "min_mmd2": min(mmd) if mmd else None,
         "last_tolerance": last("train/tolerance"),
-        # the last update (counted from 1) whose step the constraint decided; None if none did
-        "last_bound_update": bound[-1] if bound else None,
+        # the updates whose step the constraint decided (constraint_bound), and the last of them (counted from 1; 0: none)
+        "bound_updates": len(bound),
+        "last_bound_update": bound[-1] if bound else 0,
         "first_penalty_coef": first("train/penalty_coef"),
         "last_penalty_coef": last("train/penalty_coef"),
         "first_discriminator_accuracy": first("train/discriminator_accuracy"),

@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     _grid_options(report_parser)
     report_parser.add_argument("--seeds", nargs="+", type=int, default=None,
                                help="only the runs of these seeds (default: every finished run)")  # fmt: skip
-    report_parser.add_argument("--keep-from", default=None, metavar="FOLDER",
+    report_parser.add_argument("--keep-from", default=None, metavar="GRID",
                                help="also report the runs of this grid's methods that --out has no run of (a rerun of "
                                     "some methods beside the kept runs of the others)")  # fmt: skip
     report_parser.add_argument("--into", default=None, metavar="FOLDER",
@@ -115,6 +115,8 @@ def main(argv: list[str] | None = None) -> None:
     compare_parser.add_argument("--output", default="paired.md", help="the paired table's file name")
     compare_parser.add_argument("--seeds", nargs="+", type=int, default=None,
                                 help="only the runs of these seeds (default: every finished run)")  # fmt: skip
+    compare_parser.add_argument("--envs", nargs="+", default=None,
+                                help="the tasks ranking.md scores on (default: every task of --out)")  # fmt: skip
     compare_parser.add_argument("--into", default=None, metavar="FOLDER",
                                 help="write the tables here (default: --out)")  # fmt: skip
     tables_parser = commands.add_parser(

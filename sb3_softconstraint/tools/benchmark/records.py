@@ -38,6 +38,13 @@ def demo_returns() -> dict[str, float]:
     return result
 
 
+def normalised(value: Any, env: str, demos: dict[str, float], randoms: dict[str, float]) -> Any:
+    """A return (or an array of them) as (R - random) / (demo - random); random is 0 where the calibration has no
+    random policy for ``env``."""
+    low = randoms.get(env, 0.0)
+    return (value - low) / (demos[env] - low)
+
+
 def rounded(value: float) -> str:
     """A return as the tables print it: one decimal below 100 in magnitude, none from there on."""
     return f"{value:.1f}" if abs(value) < 100 else f"{value:.0f}"

@@ -35,6 +35,7 @@ from sb3_softconstraint.tools.benchmark.records import (
     improvement_interval,
     iqm_intervals,
     load_records,
+    normalised,
     random_returns,
     rounded,
     run_folder,
@@ -79,8 +80,7 @@ def write_seed_table(records: list[dict[str, Any]], out: Path) -> None:
         seeds = sorted({seed for finals in methods.values() for seed in finals})
         iqm: dict[str, tuple[float, float, float]] = {}
         if env in demos:  # this task alone, normalised as in iqm.md
-            low = randoms.get(env, 0.0)
-            iqm = iqm_intervals({algo: (np.array([list(finals.values())]).T - low) / (demos[env] - low)
+            iqm = iqm_intervals({algo: normalised(np.array([list(finals.values())]).T, env, demos, randoms)
                                  for algo, finals in sorted(methods.items())})  # fmt: skip
         lines += [f"### {env}, {budget:,} steps, {variant}", ""]
         head = " | ".join(f"seed {seed}" for seed in seeds)
@@ -109,8 +109,7 @@ def write_iqm(records: list[dict[str, Any]], out: Path) -> None:
         per_env = []
         for env in envs:
             finals = [r["final_mean"] for r in table1 if r["algo"] == algo and r["env"] == env]
-            low = randoms.get(env, 0.0)
-            per_env.append([(value - low) / (demos[env] - low) for value in finals])
+            per_env.append([normalised(value, env, demos, randoms) for value in finals])
         n_seeds = min(len(values) for values in per_env)
         if n_seeds == 0:
             continue
@@ -331,18 +330,24 @@ def paired_table(pairs: dict[tuple[str, int, str, str], list[tuple[int, float, f
 
 def compare(args: argparse.Namespace) -> None:
     """Write ``--output`` (default ``paired.md``) into ``--into`` (default ``--out``): the variants of ``--out`` against
-    ``--reference``'s runs (default: ``--out`` itself), then the configurations' ranking and what their updates did
+    ``--reference``'s runs (default: ``--out`` itself), then the configurations' ranking over ``--envs`` (default:
+    every task of ``--out``) and what their updates did
     (:func:`~sb3_softconstraint.tools.benchmark.selection.write_selection`); ``--seeds`` keeps only those seeds."""
     from sb3_softconstraint.tools.benchmark.selection import write_selection
 
     out = Path(args.out)
     records = load_records(out)
     if args.seeds is not None:
+        found = sorted({int(record["seed"]) for record in records})
         records = [record for record in records if int(record["seed"]) in args.seeds]
+        if not records:
+            raise SystemExit(f"no finished run under {out / 'runs'} has seed {' or '.join(map(str, args.seeds))}; "
+                             f"the finished runs have seeds {', '.join(map(str, found))}")  # fmt: skip
     if not records:
-        raise SystemExit(f"no finished runs under {out / 'runs'}" + (f" of seeds {args.seeds}" if args.seeds else ""))
+        raise SystemExit(f"no finished runs under {out / 'runs'}")
     reference_out = Path(args.reference) if args.reference else out
-    references = load_records(reference_out) if args.reference else records
+    own = reference_out.resolve() == out.resolve()  # a grid's own default runs are the reference
+    references = records if own else load_records(reference_out)
     pairs = paired_runs(records, references, args.reference_variant)
     if not pairs:
         raise SystemExit(f"no run under {out / 'runs'} has a run of variant {args.reference_variant!r} with the same method, "
@@ -352,7 +357,8 @@ def compare(args: argparse.Namespace) -> None:
     into.mkdir(parents=True, exist_ok=True)
     path = into / args.output
     path.write_text(paired_table(pairs, args.reference_variant))
-    write_selection(records, references, out, reference_out, args.reference_variant, into=into)
+    envs = args.envs or sorted({record["env"] for record in records})
+    write_selection(records, None if own else references, envs, out, reference_out, into, args.reference_variant)
     print(path.read_text())
     print((into / "ranking.md").read_text())
 
@@ -540,9 +546,10 @@ def report(args: argparse.Namespace) -> None:
     if not records:
         raise SystemExit(f"no finished runs in study {args.study!r}" if storage else f"no finished runs under {out / 'runs'}")
     folders = {record["run_id"]: run_folder(record["run_id"], out, folders) for record in records}
+    records = [record | {"grid": "" if storage else str(out)} for record in records]
     keep_from = getattr(args, "keep_from", None)
     if keep_from:
-        kept = kept_records(records, Path(keep_from))
+        kept = [record | {"grid": str(keep_from)} for record in kept_records(records, Path(keep_from))]
         records = [*records, *kept]
         folders |= {record["run_id"]: Path(keep_from) / "runs" / record["run_id"] for record in kept}
     seeds = getattr(args, "seeds", None)
@@ -557,11 +564,12 @@ def report(args: argparse.Namespace) -> None:
     out = Path(getattr(args, "into", None) or out)
     out.mkdir(parents=True, exist_ok=True)
     columns = ["run_id", "algo", "env", "variant", "seed", "budget", "final_mean", "final_std", "final_episodes",
-               "steps_per_s", "train_wall_s", "mujoco"]  # fmt: skip
+               "steps_per_s", "train_wall_s", "mujoco", "grid"]  # fmt: skip
     with open(out / "runs.csv", "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
-        # the MuJoCo version a run trained under; empty for runs finished before final_eval.json kept versions
+        # the MuJoCo version a run trained under (empty for runs finished before final_eval.json kept versions) and
+        # the grid folder it was read from (empty for a database's runs)
         writer.writerows({**record, "mujoco": record.get("versions", {}).get("mujoco", "")} for record in records)
     write_table(records, out)
     write_seed_table(records, out)
