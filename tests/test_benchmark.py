@@ -844,7 +844,7 @@ def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_f
         for env, value in zip(envs, values, strict=True):
             if value is None:
                 continue
-            record = _record(algo, env, seed, value, variant)
+            record = _record(algo, env, seed, value, variant) | {"train_wall_s": 1800.0}
             run = folder / "runs" / record["run_id"]
             run.mkdir(parents=True)
             (run / "final_eval.json").write_text(json.dumps(record))
@@ -867,6 +867,8 @@ def test_compare_ranks_configurations_by_normalised_score_and_reads_their_hold_f
     benchmark_main(["compare", "--out", str(tmp_path / "new"), "--reference", str(tmp_path / "ref")])
     ranked = json.loads((tmp_path / "new" / "ranking.json").read_text())
     assert ranked["tasks"] == list(envs)
+    assert ranked["cpu_hours"] == pytest.approx(9 * 0.5)  # the 9 runs of the grid, not the reference's
+    assert "trained for 4.5 CPU hours" in (tmp_path / "new" / "ranking.md").read_text()
     rows = ranked["rows"]
     assert [(row["algo"], row["variant"], row["seeds"]) for row in rows] == [
         ("penalty_ann", "quick", [0]),

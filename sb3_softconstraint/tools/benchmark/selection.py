@@ -73,8 +73,8 @@ def ranking(
     return sorted(rows, key=lambda row: (row["algo"], row["budget"], -len(row["seeds"]), -row["mean"], row["variant"]))
 
 
-def ranking_table(rows: list[dict[str, Any]], envs: list[str], reference_variant: str) -> str:
-    """Markdown of :func:`ranking`."""
+def ranking_table(rows: list[dict[str, Any]], envs: list[str], reference_variant: str, cpu_hours: float) -> str:
+    """Markdown of :func:`ranking`, with the CPU hours the grid's runs took (one core each)."""
     lines = [
         f"| method | budget | configuration | seeds | score per seed | mean | {reference_variant} on the same seeds "
         "| difference |",
@@ -87,7 +87,8 @@ def ranking_table(rows: list[dict[str, Any]], envs: list[str], reference_variant
         lines.append(f"| {METHOD_NAMES.get(row['algo'], row['algo'])} | {row['budget']:,} | {row['variant']} "
                      f"| {len(row['seeds'])} | {per_seed} | {row['mean']:.2f} | {base} | {difference} |")  # fmt: skip
     lines.append(f"\nScore: the mean over {', '.join(envs)} of (R - random) / (demo - random), on every seed that the "
-                 "configuration finished on all of them; a configuration appears once it has one.")  # fmt: skip
+                 "configuration finished on all of them; a configuration appears once it has one. The runs here "
+                 f"trained for {cpu_hours:.1f} CPU hours (train_wall_s summed, one core a run).")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -205,8 +206,9 @@ def write_selection(
     """Write ``ranking.md`` / ``ranking.json`` and ``mechanisms.md`` / ``mechanisms.json`` into ``into``; ``records``
     are the runs of grid ``out``, ``references`` those of ``reference_out`` (None: ``records``)."""
     rows = ranking(records, references, envs, reference_variant)
-    (into / "ranking.json").write_text(json.dumps({"tasks": envs, "rows": rows}, indent=1) + "\n")
-    (into / "ranking.md").write_text(ranking_table(rows, envs, reference_variant))
+    cpu_hours = sum(float(record.get("train_wall_s", 0.0)) for record in records) / 3600
+    (into / "ranking.json").write_text(json.dumps({"tasks": envs, "rows": rows, "cpu_hours": cpu_hours}, indent=1) + "\n")
+    (into / "ranking.md").write_text(ranking_table(rows, envs, reference_variant, cpu_hours))
     entries = mechanisms(records, references, out, reference_out, reference_variant)
     (into / "mechanisms.json").write_text(json.dumps(entries, indent=1) + "\n")
     (into / "mechanisms.md").write_text(mechanisms_table(entries, reference_variant))
