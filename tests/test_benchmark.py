@@ -399,9 +399,8 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert np.random.get_state()[1][0] == np.random.RandomState(12345).get_state()[1][0]
 
 
-def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_told(tmp_path):
-    finals = {"softcon": [50, 30, 40, -1e4], "ppo": [35, 20, 45, 1e4]}  # seed 3 would turn the order round
-    grid, snapshot = tmp_path / "grid", tmp_path / "grid" / "seeds_0-2"
+def _finished_runs(grid, finals):
+    """A finished Hopper-v5 run per value of ``finals[algo]`` (seed = its index), with flat periodic evaluations."""
     for algo, values in finals.items():
         for seed, value in enumerate(values):
             spec = RunSpec(algo, "Hopper-v5", seed, 1000)
@@ -412,6 +411,12 @@ def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_t
             (folder / "final_eval.json").write_text(json.dumps(record))
             np.savez(zoo_run_folder(folder, spec) / "evaluations.npz", timesteps=np.array([500, 1000]),
                      results=np.full((2, 3), float(value)), ep_lengths=np.ones((2, 3)))  # fmt: skip
+
+
+def test_a_report_over_some_seeds_leaves_the_others_out_and_writes_where_it_is_told(tmp_path):
+    finals = {"softcon": [50, 30, 40, -1e4], "ppo": [35, 20, 45, 1e4]}  # seed 3 would turn the order round
+    grid, snapshot = tmp_path / "grid", tmp_path / "grid" / "seeds_0-2"
+    _finished_runs(grid, finals)
     benchmark_main(["report", "--out", str(grid), "--seeds", "0", "1", "2", "--into", str(snapshot)])
     assert not (grid / "table.md").exists() and not (grid / "runs.csv").exists()  # nothing written beside the runs
     assert {row["seed"] for row in csv.DictReader((snapshot / "runs.csv").open())} == {"0", "1", "2"}
@@ -430,16 +435,7 @@ def test_a_rerun_of_some_methods_is_reported_beside_the_kept_runs_of_the_others(
     committed = {"softcon": [10, 20], "pofd": [30, 40]}
     rerun = {"softcon": [70, 90]}
     for name, finals in (("committed", committed), ("rerun", rerun)):
-        for algo, values in finals.items():
-            for seed, value in enumerate(values):
-                spec = RunSpec(algo, "Hopper-v5", seed, 1000)
-                folder = tmp_path / name / "runs" / spec.run_id
-                zoo_run_folder(folder, spec).mkdir(parents=True)
-                record = {**_record(algo, "Hopper-v5", seed, value), "final_std": 1.0, "final_episodes": 50,
-                          "steps_per_s": 100.0, "train_wall_s": 10.0}  # fmt: skip
-                (folder / "final_eval.json").write_text(json.dumps(record))
-                np.savez(zoo_run_folder(folder, spec) / "evaluations.npz", timesteps=np.array([500, 1000]),
-                         results=np.full((2, 3), float(value)), ep_lengths=np.ones((2, 3)))  # fmt: skip
+        _finished_runs(tmp_path / name, finals)
     benchmark_main(["report", "--out", str(tmp_path / "rerun"), "--keep-from", str(tmp_path / "committed")])
     finals = {
         (row["algo"], row["seed"]): float(row["final_mean"])
