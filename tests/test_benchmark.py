@@ -445,7 +445,7 @@ def test_a_rerun_of_some_methods_is_reported_beside_the_kept_runs_of_the_others(
     improvement = json.loads((tmp_path / "rerun" / "improvement.json").read_text())["methods"]["pofd"]["all"]
     assert improvement["probability"] == pytest.approx(1.0)
     grids = {row["algo"]: row["grid"] for row in csv.DictReader((tmp_path / "rerun" / "runs.csv").open())}
-    assert grids == {"softcon": str(tmp_path / "rerun"), "pofd": str(tmp_path / "committed")}
+    assert grids == {"softcon": "", "pofd": str(tmp_path / "committed")}
     # the kept runs' evaluations are read from their own grid
     peaks = json.loads((tmp_path / "rerun" / "peaks.json").read_text())
     assert {(entry["algo"], entry["seed"], entry["best_eval"]) for entry in peaks} == {

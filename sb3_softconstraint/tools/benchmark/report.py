@@ -546,7 +546,7 @@ def report(args: argparse.Namespace) -> None:
     if not records:
         raise SystemExit(f"no finished runs in study {args.study!r}" if storage else f"no finished runs under {out / 'runs'}")
     folders = {record["run_id"]: run_folder(record["run_id"], out, folders) for record in records}
-    records = [record | {"grid": "" if storage else str(out)} for record in records]
+    records = [record | {"grid": ""} for record in records]
     keep_from = getattr(args, "keep_from", None)
     if keep_from:
         kept = [record | {"grid": str(keep_from)} for record in kept_records(records, Path(keep_from))]
@@ -569,7 +569,7 @@ def report(args: argparse.Namespace) -> None:
         writer = csv.DictWriter(file, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         # the MuJoCo version a run trained under (empty for runs finished before final_eval.json kept versions) and
-        # the grid folder it was read from (empty for a database's runs)
+        # the grid a kept run was read from (--keep-from; empty for the report's own runs)
         writer.writerows({**record, "mujoco": record.get("versions", {}).get("mujoco", "")} for record in records)
     write_table(records, out)
     write_seed_table(records, out)
