@@ -3,14 +3,17 @@
     python results/softcon_variants_1m/next_round.py 2    # writes round2.sh: seeds 1, 2 of each method's two best
     python results/softcon_variants_1m/next_round.py 3    # writes round3.sh: each method's best combination
     bash results/softcon_variants_1m/round2.sh            # queues it (then run the worker as in README.md)
+    python results/softcon_variants_1m/next_round.py choice  # writes choice.md/json: each method's Phase B default
 
 Round 2 reads round 1's ranking (``round1/ranking.json``, seed 0, both tasks); round 3 reads the ranking over
 every seed (``ranking.json``) for each method's best configuration on seeds 0-2 and round 1's for the mechanisms of
 another kind that raised the seed-0 score above the default's. Refuses to write a round whose inputs are not all
-there. A configuration's parameters are read from its committed runs' ``final_eval.json``.
+there. The choice reads the ranking over every seed once round 3 has finished. A configuration's parameters are read
+from its committed runs' ``final_eval.json``.
 """
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -85,6 +88,36 @@ def round_three() -> list[tuple[str, str, dict]]:
     return chosen
 
 
+def choice() -> list[dict]:
+    """Each method's best configuration on seeds 0-2 and whether it beats the default there (README.md, "Rounds")."""
+    queued = HERE / "round3.sh"
+    if not queued.exists():
+        raise SystemExit(f"{queued.name} is missing: write and run round 3 first")
+    combined = dict(re.findall(r"--algos (\S+) .*--variant (\S+)", queued.read_text()))
+    every = ranked(HERE / "ranking.json")
+    chosen = []
+    for algo in KINDS:
+        complete = [row for row in every if row["algo"] == algo and row["seeds"] == [0, 1, 2]]
+        if algo in combined and combined[algo] not in {row["variant"] for row in complete}:
+            raise SystemExit(f"round 3 of {algo} is not finished: {combined[algo]} lacks seeds 0-2")
+        best = complete[0]
+        changes = best["difference"] > 0
+        chosen.append({"algo": algo, "variant": best["variant"], "mean": best["mean"],
+                       "default_mean": best["reference_mean"], "changes": changes,
+                       "params": parameters(algo, best["variant"]) if changes else {}})  # fmt: skip
+    return chosen
+
+
+def write_choice(chosen: list[dict]) -> None:
+    (HERE / "choice.json").write_text(json.dumps(chosen, indent=1) + "\n")
+    lines = ["| method | best on seeds 0-2 | score | default's score | Phase B default |", "|---|---|---|---|---|"]
+    for row in chosen:
+        new = " ".join(f"{key}={value}" for key, value in row["params"].items()) or "unchanged: no Phase B rerun"
+        lines.append(f"| {row['algo']} | {row['variant']} | {row['mean']:.2f} | {row['default_mean']:.2f} | {new} |")
+    (HERE / "choice.md").write_text("\n".join(lines) + "\n")
+    print((HERE / "choice.md").read_text(), end="")
+
+
 def script(number: int, chosen: list[tuple[str, str, dict]]) -> str:
     lines = [HEADER.format(round=number)]
     for seed in SEEDS[number]:
@@ -97,9 +130,12 @@ def script(number: int, chosen: list[tuple[str, str, dict]]) -> str:
 
 
 def main() -> None:
-    number = int(sys.argv[1]) if len(sys.argv) > 1 else 0
+    if sys.argv[1:] == ["choice"]:
+        write_choice(choice())
+        return
+    number = int(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1].isdigit() else 0
     if number not in SEEDS:
-        raise SystemExit("usage: next_round.py 2|3")
+        raise SystemExit("usage: next_round.py 2|3|choice")
     chosen = round_two() if number == 2 else round_three()
     path = HERE / f"round{number}.sh"
     path.write_text(script(number, chosen))
