@@ -1,0 +1,44 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 128
+  - - callback
+    - - sb3_softconstraint.envs.SparseReturnLogger
+      - sb3_softconstraint.zoo.callbacks.ProgressCSV
+  - - cg_damping
+    - 0.1
+  - - cg_max_steps
+    - 25
+  - - demos
+    - HalfCheetah-v5
+  - - env_wrapper
+    - sb3_softconstraint.envs.SparseReward
+  - - gae_lambda
+    - 0.95
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.001
+  - - n_critic_updates
+    - 20
+  - - n_envs
+    - 2
+  - - n_steps
+    - 1024
+  - - n_timesteps
+    - 1000000.0
+  - - normalize
+    - true
+  - - penalty_anneal_updates
+    - 250
+  - - penalty_coef
+    - 1.0
+  - - penalty_decay
+    - 0.99
+  - - penalty_schedule
+    - linear
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[300, 400], activation_fn=nn.Tanh)
+  - - target_kl
+    - 0.01
